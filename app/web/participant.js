@@ -1,0 +1,232 @@
+// The participant's page: reads the gamepad (or held keys), sends it to the
+// server over the app's own WebSocket at ~60 Hz, and draws the study screens
+// the server asks for. The server owns the flow; this page only shows it and
+// reports what the participant chose. Everything is operable with the pad
+// alone: stick left/right chooses, A confirms.
+"use strict";
+(function () {
+  const $ = (id) => document.getElementById(id);
+  const state = { screen: null, screen_id: -1 };
+  let ws = null, role = "connecting", config = { send_hz: 60, deadzone: 0.15 };
+  let seq = 0, focused = document.hasFocus() || document.visibilityState === "visible";
+  let padTs = -1, padAxes = [0, 0], padA = false, padConnected = false;
+  const keys = new Set();
+  let keyA = false;
+  let lastA = false, lastNavX = 0, navRepeatAt = 0;
+  let likertSel = null, tlxIndex = 0, tlxValues = {};
+
+  // ---- connection ---------------------------------------------------------
+  function connect() {
+    const proto = location.protocol === "https:" ? "wss:" : "ws:";
+    ws = new WebSocket(`${proto}//${location.host}/ws/participant`);
+    ws.onmessage = (ev) => {
+      let msg;
+      try { msg = JSON.parse(ev.data); } catch (e) { return; }
+      if (msg.type === "hello") { role = msg.role; config = Object.assign(config, msg.config || {});
+        setupViewer(); startSending(); }
+      else if (msg.type === "role") role = msg.role;
+      else if (msg.type === "state") render(msg);
+    };
+    ws.onclose = () => { role = "disconnected"; showBanner("Connection lost — reconnecting…");
+      setTimeout(connect, 1000); };
+  }
+  function send(obj) { if (ws && ws.readyState === 1) ws.send(JSON.stringify(obj)); }
+
+  function setupViewer() {
+    const v = config.viewer || {};
+    const frame = $("viewer");
+    if (frame.dataset.ready) return;
+    const wsProto = location.protocol === "https:" ? "wss:" : "ws:";
+    const sock = v.websocket || `${wsProto}//${location.hostname}:${v.port}`;
+    frame.src = `/viewer/?websocket=${encodeURIComponent(sock)}`;
+    frame.dataset.ready = "1";
+    // same origin: keys pressed while the viewer has focus still count
+    frame.addEventListener("load", () => {
+      try { const w = frame.contentWindow;
+        w.addEventListener("keydown", onKeyDown); w.addEventListener("keyup", onKeyUp);
+      } catch (e) { /* a cross-origin viewer URL: keys on the main page only */ }
+    });
+  }
+
+  // ---- input --------------------------------------------------------------
+  const KEYMAP = { ArrowLeft: [-1, 0], KeyA: [-1, 0], ArrowRight: [1, 0], KeyD: [1, 0],
+                   ArrowUp: [0, 1], KeyW: [0, 1], ArrowDown: [0, -1], KeyS: [0, -1] };
+  function onKeyDown(e) {
+    if (KEYMAP[e.code]) { keys.add(e.code); e.preventDefault(); navKey(KEYMAP[e.code][0]); }
+    if (e.code === "Enter" || e.code === "Space" || e.code === "NumpadEnter") {
+      if (!e.repeat) keyA = true; e.preventDefault(); }
+    if (/^Digit[1-7]$/.test(e.code) && state.screen === "rating") choose(+e.code.slice(5));
+  }
+  function onKeyUp(e) {
+    keys.delete(e.code);
+    if (e.code === "Enter" || e.code === "Space" || e.code === "NumpadEnter") keyA = false;
+  }
+  window.addEventListener("keydown", onKeyDown);
+  window.addEventListener("keyup", onKeyUp);
+  window.addEventListener("blur", () => { focused = false; keys.clear(); keyA = false; });
+  window.addEventListener("focus", () => { focused = true; });
+  document.addEventListener("visibilitychange", () => {
+    focused = document.visibilityState === "visible" && document.hasFocus();
+  });
+  window.addEventListener("gamepaddisconnected", () => { padConnected = false; padAxes = [0, 0];
+    padA = false; padTs = -1; });
+
+  function readPad() {
+    const pads = navigator.getGamepads ? navigator.getGamepads() : [];
+    let pad = null;
+    for (const p of pads || []) if (p && p.connected) { pad = p; break; }
+    if (!pad) { padConnected = false; padAxes = [0, 0]; padA = false; return; }
+    padConnected = true;
+    if (pad.timestamp === padTs) return;   // nothing new since the last read
+    padTs = pad.timestamp;
+    const ax = pad.axes || [];
+    // standard mapping: axes 0/1 = left stick, +y is down; we send +y = up/away
+    padAxes = [Number(ax[0]) || 0, -(Number(ax[1]) || 0)];
+    if (ax.length >= 4 && config.dim === 3) padAxes.push(-(Number(ax[3]) || 0));
+    const b = pad.buttons || [];
+    padA = !!(b[0] && (b[0].pressed || b[0].value > 0.5));
+  }
+  function keyAxes() {
+    let x = 0, y = 0;
+    for (const k of keys) { x += KEYMAP[k][0]; y += KEYMAP[k][1]; }
+    x = Math.max(-1, Math.min(1, x)); y = Math.max(-1, Math.min(1, y));
+    const r = Math.hypot(x, y);
+    return r > 1 ? [x / r, y / r] : [x, y];   // diagonals are not faster
+  }
+  function currentInput() {
+    readPad();
+    const k = keyAxes();
+    const useKeys = keys.size > 0 || keyA || !padConnected;
+    const axes = useKeys ? k : padAxes.slice();
+    const a = keyA || padA;
+    const source = padConnected && !useKeys ? "gamepad" : (keys.size || keyA ? "keyboard" : (padConnected ? "gamepad" : "none"));
+    return { axes: focused ? axes : axes.map(() => 0), a: focused && a, source };
+  }
+
+  let sender = null;
+  function startSending() {
+    if (sender) return;
+    const hz = Math.max(30, Math.min(120, Number(config.send_hz) || 60));
+    sender = setInterval(() => {
+      const inp = currentInput();
+      send({ type: "input", seq: ++seq, t: performance.timeOrigin + performance.now(),
+             axes: inp.axes, a: inp.a, source: inp.source, focused });
+      drawStick(inp);
+      uiFromInput(inp);
+    }, 1000 / hz);
+  }
+
+  function drawStick(inp) {
+    $("rawdot").setAttribute("cx", inp.axes[0]); $("rawdot").setAttribute("cy", -inp.axes[1]);
+    $("dz").setAttribute("r", config.deadzone || 0.15);
+    $("source").textContent = { gamepad: "gamepad", keyboard: "keyboard", none: "no input" }[inp.source];
+  }
+
+  // ---- flow navigation with the pad ----------------------------------------
+  function uiFromInput(inp) {
+    if (role !== "controller") return;
+    const x = inp.axes[0], now = performance.now();
+    if (Math.abs(x) > 0.6 && (Math.abs(lastNavX) <= 0.6 || now > navRepeatAt)) {
+      navKey(Math.sign(x)); navRepeatAt = now + 450;
+    }
+    lastNavX = x;
+    if (inp.a && !lastA) pressA();
+    lastA = inp.a;
+  }
+  function navKey(dx) {
+    if (role !== "controller" || !dx) return;
+    if (state.screen === "rating") choose(likertSel === null ? 4 : Math.max(1, Math.min(7, likertSel + dx)));
+    else if (state.screen === "tlx") { const k = state.tlx.scales[tlxIndex].key;
+      tlxValues[k] = Math.max(0, Math.min(100, (tlxValues[k] ?? 50) + 5 * dx)); drawTlx(); }
+  }
+  function pressA() {
+    const s = state.screen;
+    if (s === "rating") { if (likertSel !== null) act("rate", { value: likertSel }); }
+    else if (s === "tlx") tlxNext();
+    else if (state.button) act("next");
+  }
+  function act(name, extra) { send(Object.assign({ type: "action", name, screen_id: state.screen_id }, extra || {})); }
+
+  function choose(v) { likertSel = v; drawLikert(); }
+  function tlxNext() {
+    const scales = state.tlx.scales, k = scales[tlxIndex].key;
+    if (tlxValues[k] === undefined) tlxValues[k] = 50;
+    if (tlxIndex < scales.length - 1) { tlxIndex++; drawTlx(); }
+    else act("tlx", { values: tlxValues });
+  }
+
+  // ---- drawing --------------------------------------------------------------
+  function showBanner(text) { const b = $("banner"); b.textContent = text || ""; b.classList.toggle("hidden", !text); }
+  function render(msg) {
+    const changed = msg.screen_id !== state.screen_id;
+    Object.assign(state, msg);
+    if (changed) { likertSel = null; tlxIndex = 0; tlxValues = {}; }
+    const card = $("screen");
+    card.classList.toggle("trial", msg.screen === "trial" && !msg.banner);
+    $("title").textContent = msg.title || "";
+    $("text").textContent = msg.text || "";
+    $("hint").textContent = role === "observer" ? "Observer view: another window controls the robot." : (msg.hint || "");
+    $("countdown").textContent = msg.screen === "countdown" ? String(msg.countdown) : "";
+    const nb = $("next");
+    nb.classList.toggle("hidden", !msg.button || role !== "controller");
+    nb.textContent = msg.button || "";
+    $("likert").classList.toggle("hidden", msg.screen !== "rating");
+    $("tlx").classList.toggle("hidden", msg.screen !== "tlx");
+    if (msg.screen === "rating" && changed) buildLikert();
+    if (msg.screen === "tlx") drawTlx();
+    $("progress").textContent = msg.progress || "";
+    const t = msg.time;
+    $("timefill").style.width = t && t.limit ? `${Math.min(100, 100 * t.elapsed / t.limit)}%` : "0";
+    $("role").textContent = role;
+    showBanner(msg.banner);
+    const conf = $("confidence");
+    conf.classList.toggle("hidden", msg.confidence === null || msg.confidence === undefined);
+    if (msg.confidence != null) $("conffill").style.height = `${100 * msg.confidence}%`;
+    if (msg.received) { $("srvdot").setAttribute("cx", msg.received[0] || 0);
+      $("srvdot").setAttribute("cy", -(msg.received[1] || 0)); }
+    document.body.dataset.screen = msg.screen;
+  }
+  function buildLikert() {
+    const L = state.likert || { question: "", low: "", high: "" };
+    const box = $("likert");
+    box.innerHTML = "";
+    const row = document.createElement("div"); row.className = "row";
+    for (let v = 1; v <= 7; v++) {
+      const b = document.createElement("button");
+      b.type = "button"; b.className = "choice"; b.textContent = v; b.dataset.value = v;
+      b.addEventListener("click", () => { if (role !== "controller") return; choose(v); act("rate", { value: v }); });
+      row.appendChild(b);
+    }
+    const anchors = document.createElement("div"); anchors.className = "anchors";
+    anchors.innerHTML = "<span></span><span></span>";
+    anchors.children[0].textContent = L.low; anchors.children[1].textContent = L.high;
+    box.append(row, anchors);
+    drawLikert();
+  }
+  function drawLikert() {
+    for (const b of $("likert").querySelectorAll(".choice"))
+      b.classList.toggle("selected", +b.dataset.value === likertSel);
+  }
+  function drawTlx() {
+    const scales = (state.tlx && state.tlx.scales) || [];
+    if (!scales.length) return;
+    const s = scales[tlxIndex], v = tlxValues[s.key] ?? 50;
+    const box = $("tlx");
+    box.innerHTML = `<div class="scale"></div><div class="track"><div class="knob"></div></div>
+      <div class="anchors"><span></span><span></span></div>`;
+    box.querySelector(".scale").textContent = `${tlxIndex + 1} of ${scales.length}: ${s.label}`;
+    box.querySelector(".knob").style.left = `${v}%`;
+    const [lo, hi] = box.querySelectorAll(".anchors span");
+    lo.textContent = s.low; hi.textContent = s.high;
+    box.querySelector(".track").addEventListener("click", (e) => {
+      const r = e.currentTarget.getBoundingClientRect();
+      tlxValues[s.key] = Math.round(20 * Math.max(0, Math.min(1, (e.clientX - r.left) / r.width))) * 5;
+      drawTlx();
+    });
+  }
+  $("next").addEventListener("click", () => {
+    if (state.screen === "tlx") tlxNext(); else act("next"); });
+
+  window.__study = { state, get role() { return role; }, get seq() { return seq; } };
+  connect();
+})();

@@ -1,0 +1,363 @@
+"""Moving-window kernel PCA (eq. 4-9) with three interchangeable routes.
+
+* ``exact``: eigendecomposition of the centred Gram matrix at every push (the reference).
+* ``gram``: the Gram matrix is kept per ring-buffer slot; a push replaces one row and
+  column, which changes the centred Gram matrix G by a symmetric rank-2 term. The tracked
+  eigenpairs (top D plus a few guard components) are updated by Rayleigh-Ritz on
+  span(Q, update directions), then refined by residual expansion (block Davidson) until
+  the relative residual is below ``tol``: O(M^2 b) per push, no O(M^3) factorisation.
+* ``explicit``: polynomial kernel with coef0 >= 0 only. Centred KPCA is the PCA of the
+  explicit features; their sum and scatter change by one rank-one add and one rank-one
+  remove per push, independent of M, and the F x F scatter is diagonalised.
+
+States are normalised (centre, isotropic RMS scale) before the kernel. The normalisation
+is frozen between refreshes so that incremental updates stay exact; it is refreshed, with
+an exact re-solve, when the window's own centre or scale has drifted by more than
+``renorm_tol`` (checked in O(d) per push from running sums). An exact re-solve also runs
+every ``resolve_every`` pushes and whenever the residual check fails (drift guard).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import eigh
+
+from .kernels import Kernel
+
+ROUTES = ("auto", "exact", "gram", "explicit")
+_EXACT_BELOW = 24  # tiny windows while filling: an exact solve is cheaper than iterating
+
+
+class MovingWindowKPCA:
+    """Window of the last ``window`` states, top ``n_track`` kernel principal components.
+
+    Eigenvalues are those of the centred Gram matrix G = H K H (not divided by M).
+    Scores of a query x are <v_l, phi(x) - mean phi> (eq. 6-7), with unit v_l.
+    """
+
+    def __init__(self, kernel: Kernel, dim: int, window: int, n_track: int, *,
+                 route: str = "auto", normalize: bool = True, renorm_tol: float = 0.25,
+                 resolve_every: int | None = None, tol: float = 1e-10, oversample: int = 3,
+                 max_iter: int = 30):
+        if route not in ROUTES:
+            raise ValueError(f"route: expected one of {ROUTES}, got {route!r}")
+        if window < 2 or n_track < 1:
+            raise ValueError(f"window must be >= 2 and n_track >= 1, got {window}, {n_track}")
+        if route == "auto":
+            route = "explicit" if kernel.has_features and kernel.n_features(dim) <= 400 else "gram"
+        if route == "explicit" and not kernel.has_features:
+            raise ValueError("route: 'explicit' needs the polynomial kernel with coef0 >= 0")
+        self.kernel, self.dim, self.window, self.route = kernel, int(dim), int(window), route
+        self.n_track = int(n_track)
+        self.normalize, self.renorm_tol, self.tol = bool(normalize), float(renorm_tol), float(tol)
+        self.resolve_every = int(resolve_every or window)
+        self.oversample, self.max_iter = int(oversample), int(max_iter)
+        self.reset()
+
+    # ----------------------------------------------------------------- state
+    def reset(self) -> None:
+        M, d = self.window, self.dim
+        self._X = np.zeros((M, d))          # raw states per ring slot
+        self._n = 0                          # states held
+        self._head = 0                       # slot the next push writes
+        self._sum = np.zeros(d)              # running sums for the drift check
+        self._sumsq = 0.0
+        self.center, self.scale = np.zeros(d), 1.0
+        self._since_resolve = 0
+        self.stats = {"pushes": 0, "resolves": 0, "renormalisations": 0, "guard_resolves": 0,
+                      "iterations": 0, "residual": 0.0}
+        self._w = np.zeros(0)                # tracked eigenvalues, descending
+        self._Q = np.zeros((0, 0))           # gram/exact: eigenvectors over slots
+        self._GQ = np.zeros((0, 0))
+        self._K = np.zeros((M, M)) if self.route != "explicit" else None
+        if self.route == "explicit":
+            F = self.kernel.n_features(d)
+            self._Phi = np.zeros((M, F))
+            self._s1, self._S2 = np.zeros(F), np.zeros((F, F))
+            self._V = np.zeros((F, 0))
+
+    @property
+    def n(self) -> int:
+        return self._n
+
+    @property
+    def full(self) -> bool:
+        return self._n == self.window
+
+    @property
+    def n_valid(self) -> int:
+        """Components that exist for the current window (at most n - 1 after centring)."""
+        limit = self._n - 1 if self.route != "explicit" else min(self._n - 1, self._Phi.shape[1])
+        w = self._w[: max(0, min(self.n_track, limit))]
+        # components with (numerically) zero variance have no direction: leave them out
+        return int((w > 1e-10 * max(w[0], 0.0)).sum()) if len(w) else 0
+
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        return self._w[: self.n_valid].copy()
+
+    def order(self) -> np.ndarray:
+        """Ring slots from the oldest state to the newest."""
+        if self._n < self.window:
+            return np.arange(self._n)
+        return (self._head + np.arange(self.window)) % self.window
+
+    @property
+    def states(self) -> np.ndarray:
+        return self._X[self.order()].copy()
+
+    def window_spread(self) -> float:
+        """RMS distance of the window's states from their mean (raw units)."""
+        return self._window_stats()[1]
+
+    def normalised(self, X: np.ndarray) -> np.ndarray:
+        return (np.asarray(X, float) - self.center) / self.scale
+
+    # ----------------------------------------------------------------- push
+    def push(self, x: np.ndarray) -> None:
+        x = np.asarray(x, dtype=float).reshape(self.dim)
+        s = self._head
+        old = self._X[s].copy() if self.full else None
+        if old is not None:
+            self._sum -= old
+            self._sumsq -= old @ old
+        self._X[s] = x
+        self._sum += x
+        self._sumsq += x @ x
+        self._n = min(self._n + 1, self.window)
+        self._head = (s + 1) % self.window
+        self.stats["pushes"] += 1
+        self._since_resolve += 1
+        if self._needs_renorm():
+            self._renormalise()
+            self._resolve()
+        elif self._since_resolve >= self.resolve_every or self._n <= _EXACT_BELOW:
+            self._resolve()
+        elif self.route == "explicit":
+            self._push_explicit(s, old)
+        elif self.route == "gram":
+            self._push_gram(s, old is not None)
+        else:
+            self._resolve()
+
+    def _window_stats(self) -> tuple[np.ndarray, float]:
+        n = max(self._n, 1)
+        mean = self._sum / n
+        var = max(self._sumsq / n - mean @ mean, 0.0)
+        return mean, float(np.sqrt(var))
+
+    def _scale_floor(self, mean: np.ndarray) -> float:
+        return 1e-9 * (1.0 + float(np.abs(mean).max(initial=0.0)))
+
+    def _needs_renorm(self) -> bool:
+        if not self.normalize:
+            return False
+        mean, sc = self._window_stats()
+        sc = max(sc, self._scale_floor(mean))
+        if self._n <= 1:
+            return True
+        tol = self.renorm_tol
+        return (np.linalg.norm(mean - self.center) > tol * self.scale
+                or not (1.0 / (1.0 + tol) <= sc / self.scale <= 1.0 + tol))
+
+    def _renormalise(self) -> None:
+        idx = self.order()
+        X = self._X[idx]
+        self.center = X.mean(0)
+        self.scale = max(float(np.sqrt(((X - self.center) ** 2).sum(1).mean())), self._scale_floor(self.center))
+        self.stats["renormalisations"] += 1
+
+    # ----------------------------------------------------------------- exact
+    def _resolve(self) -> None:
+        """Exact re-solve of the current window (also resets running sums)."""
+        n, idx = self._n, self.order()
+        self._since_resolve = 0
+        self.stats["resolves"] += 1
+        X = self._X[idx]
+        self._sum, self._sumsq = X.sum(0), float((X * X).sum())
+        Z = self.normalised(self._X[:n] if n < self.window else self._X)
+        if self.route == "explicit":
+            self._Phi[: len(Z)] = self.kernel.features(Z)
+            P = self._Phi[idx]
+            self._s1 = P.sum(0)
+            self._S2 = P.T @ P
+            self._eig_explicit()
+            return
+        m = len(Z)
+        self._K[:m, :m] = self.kernel(Z, Z)
+        G = self._centred_gram()
+        b = min(self.n_track + self.oversample, n)
+        w, Q = eigh(G, subset_by_index=[n - b, n - 1], driver="evr")
+        self._w, self._Q = w[::-1].copy(), Q[:, ::-1].copy()
+        self._GQ = self._Q * self._w
+        self.stats["residual"] = 0.0
+
+    def _centred_gram(self) -> np.ndarray:
+        m = self._n
+        K = self._K[:m, :m]
+        r = K.mean(0)
+        return K - r[:, None] - r[None, :] + r.mean()
+
+    # ----------------------------------------------------------------- explicit route
+    def _push_explicit(self, s: int, replaced: bool | np.ndarray | None) -> None:
+        if replaced is not None:
+            p_old = self._Phi[s]
+            self._s1 -= p_old
+            self._S2 -= np.outer(p_old, p_old)
+        p = self.kernel.features(self.normalised(self._X[s][None]))[0]
+        self._Phi[s] = p
+        self._s1 += p
+        self._S2 += np.outer(p, p)
+        self._eig_explicit()
+
+    def _eig_explicit(self) -> None:
+        n = self._n
+        C = self._S2 - np.outer(self._s1, self._s1) / n
+        C = 0.5 * (C + C.T)
+        F = C.shape[0]
+        b = min(self.n_track + self.oversample, F)
+        w, V = eigh(C, subset_by_index=[F - b, F - 1])
+        self._w, self._V = np.maximum(w[::-1], 0.0), V[:, ::-1].copy()
+
+    # ----------------------------------------------------------------- gram route
+    def _K_row(self, s: int) -> np.ndarray:
+        """Recompute kernel row/column of slot s; return the change of that row."""
+        m = self._n if self._n < self.window else self.window
+        z = self.normalised(self._X[s][None])
+        Zall = self.normalised(self._X[:m])
+        row = self.kernel(z, Zall)[0]
+        delta = row - self._K[s, :m]
+        self._K[s, :m] = row
+        self._K[:m, s] = row
+        return delta
+
+    def _gmul(self, V: np.ndarray) -> np.ndarray:
+        """G @ V without forming G (G = H K H)."""
+        m = self._n
+        Vc = V - V.mean(0)
+        Y = self._K[:m, :m] @ Vc
+        return Y - Y.mean(0)
+
+    def _push_gram(self, s: int, replaced: bool) -> None:
+        m = self._n
+        if replaced:
+            delta = self._K_row(s)
+            w = delta.copy()
+            w[s] -= 0.5 * delta[s]
+            h = -np.full(m, 1.0 / m)
+            h[s] += 1.0
+            w -= w.mean()
+            Q = self._Q
+            # G_new Q = G_old Q + h (w^T Q) + w (h^T Q): O(M b), no matvec with G
+            GQ = self._GQ + np.outer(h, w @ Q) + np.outer(w, h @ Q)
+            extra = np.column_stack([h, w])
+        else:
+            self._K_row(s)
+            Q = np.vstack([self._Q, np.zeros((1, self._Q.shape[1]))])
+            GQ = self._gmul(Q)
+            e = np.zeros(m)
+            e[s] = 1.0
+            extra = e[:, None]
+        b = min(self.n_track + self.oversample, m)
+        self._rayleigh_ritz(Q, GQ, extra, b)
+
+    def _rayleigh_ritz(self, Q, GQ, extra, b) -> None:
+        D = min(self.n_track, b)
+        for it in range(self.max_iter + 1):
+            Z = _orth_against(Q, extra)
+            if Z.shape[1]:
+                GZ = self._gmul(Z)
+                V, GV = np.hstack([Q, Z]), np.hstack([GQ, GZ])
+            else:
+                V, GV = Q, GQ
+            T = V.T @ GV
+            w, Y = np.linalg.eigh(0.5 * (T + T.T))
+            top = np.argsort(w)[::-1][:b]
+            w, Y = w[top], Y[:, top]
+            Q, GQ = V @ Y, GV @ Y
+            R = GQ - Q * w
+            rn = np.linalg.norm(R, axis=0)
+            scale = max(abs(w[0]), np.finfo(float).tiny)
+            res = float(rn[:D].max() / scale)
+            self.stats["iterations"] += 1
+            if res <= self.tol:
+                self._w, self._Q, self._GQ = w, Q, GQ
+                self.stats["residual"] = res
+                return
+            extra = R[:, rn / scale > self.tol]
+        # drift guard: the iteration did not converge, solve exactly
+        self.stats["guard_resolves"] += 1
+        self._resolve()
+
+    # ----------------------------------------------------------------- queries
+    def scores(self, X: np.ndarray, k: int | None = None) -> np.ndarray:
+        """Scores of query states X (m, d) on the top k components (eq. 6-7): (m, k)."""
+        k = self.n_valid if k is None else min(int(k), self.n_valid)
+        Z = self.normalised(np.atleast_2d(X))
+        if k == 0:
+            return np.zeros((len(Z), 0))
+        if self.route == "explicit":
+            mu = self._s1 / self._n
+            return (self.kernel.features(Z) - mu) @ self._V[:, :k]
+        return self._centred_rows(Z) @ self._alpha(k)
+
+    def window_scores(self, k: int | None = None) -> np.ndarray:
+        """Scores of the window's own states, oldest first: (n, k)."""
+        k = self.n_valid if k is None else min(int(k), self.n_valid)
+        idx = self.order()
+        if k == 0:
+            return np.zeros((len(idx), 0))
+        if self.route == "explicit":
+            P = self._Phi[idx]
+            return (P - self._s1 / self._n) @ self._V[:, :k]
+        # G alpha_l = sqrt(lambda_l) u_l: no kernel rows needed
+        return (self._Q[:, :k] * np.sqrt(np.maximum(self._w[:k], 0.0)))[idx]
+
+    def projection_coefficients(self, X: np.ndarray, k: int | None = None) -> np.ndarray:
+        """P phi(x) (eq. 8) as coefficients on the centred window features, oldest first.
+
+        Sign-independent, so it compares across routes and solvers. Gram/exact routes only.
+        """
+        if self.route == "explicit":
+            raise ValueError("projection_coefficients: use projection_features on the explicit route")
+        k = self.n_valid if k is None else min(int(k), self.n_valid)
+        A = self._alpha(k)
+        return (self.scores(X, k) @ A.T)[:, self.order()]
+
+    def projection_features(self, X: np.ndarray, k: int | None = None) -> np.ndarray:
+        """P (phi(x) - mean) in explicit feature coordinates (polynomial kernel only)."""
+        k = self.n_valid if k is None else min(int(k), self.n_valid)
+        if self.route == "explicit":
+            return self.scores(X, k) @ self._V[:, :k].T
+        P = self.kernel.features(self.normalised(self._X[self.order()]))
+        Pc = P - P.mean(0)
+        return self.projection_coefficients(X, k) @ Pc
+
+    def _alpha(self, k: int) -> np.ndarray:
+        w = np.maximum(self._w[:k], np.finfo(float).tiny)
+        return self._Q[:, :k] / np.sqrt(w)
+
+    def _centred_rows(self, Z: np.ndarray) -> np.ndarray:
+        m = self._n
+        Zw = self.normalised(self._X[:m])
+        Kx = self.kernel(Z, Zw)
+        r = self._K[:m, :m].mean(0)
+        return Kx - Kx.mean(1, keepdims=True) - r[None, :] + r.mean()
+
+
+def _orth_against(Q: np.ndarray, X: np.ndarray, drop: float = 1e-8) -> np.ndarray:
+    """Orthonormal basis of the part of span(X) orthogonal to the orthonormal Q.
+
+    Directions that are almost inside span(Q) (relative size < drop) are dropped: their
+    rounding error would break the orthogonality Rayleigh-Ritz relies on.
+    """
+    if X.size == 0:
+        return X.reshape(Q.shape[0], 0)
+    norms = np.linalg.norm(X, axis=0)
+    X = X[:, norms > 0] / norms[norms > 0]
+    for _ in range(2):  # twice is enough (Kahan-Parlett)
+        X = X - Q @ (Q.T @ X)
+    U, sv, _ = np.linalg.svd(X, full_matrices=False)
+    U = U[:, sv > drop]
+    U = U - Q @ (Q.T @ U)
+    U, _ = np.linalg.qr(U)
+    return U

@@ -22,16 +22,23 @@ class Measure:
     column: str
     label: str
     unit: str = ""
+    plot_unit: str = ""      # figures may show another unit (deviation in mm) ...
+    plot_scale: float = 1.0  # ... = stored value x plot_scale
 
     @property
     def axis_label(self) -> str:
         return f"{self.label} ({self.unit})" if self.unit else self.label
 
+    @property
+    def plot_label(self) -> str:
+        unit = self.plot_unit or self.unit
+        return f"{self.label} ({unit})" if unit else self.label
+
 
 # The issue's dependent measures, in report order; absent (all-empty) ones are skipped.
 MEASURES = (
     Measure("duration_s", "Task execution time", "s"),
-    Measure("mean_deviation_m", "Mean deviation", "m"),
+    Measure("mean_deviation_m", "Mean deviation", "m", "mm", 1000.0),
     Measure("rating_intelligence", "Rating of the robot's intelligence", "Likert"),
     Measure("tlx_raw", "NASA-TLX (raw)", "0-100"),
     Measure("tlx_mental", "TLX mental demand", "0-100"),
@@ -67,6 +74,16 @@ class Aggregation:
     trials_per_cell: pd.DataFrame     # participant x cell counts of included trials
     measures: list[MeasureData] = field(default_factory=list)
     skipped: dict[str, str] = field(default_factory=dict)   # measure -> reason
+
+
+def default_measures(columns) -> list[Measure]:
+    """The known measures, plus any extra Likert item (rating_<id>) of the protocol."""
+    out = list(MEASURES)
+    extra = [c for c in columns if c.startswith("rating_") and c not in KNOWN]
+    at = next(i for i, m in enumerate(out) if m.column == "rating_intelligence") + 1
+    out[at:at] = [Measure(c, "Rating: " + c.removeprefix("rating_").replace("_", " "), "Likert")
+                  for c in extra]
+    return out
 
 
 def _require_columns(trials: pd.DataFrame, cols: list[str]) -> None:
@@ -132,7 +149,7 @@ def aggregate(trials: pd.DataFrame, factors: list[str], measures: list[Measure] 
 
     per_cell = kept.groupby(["participant", *factors], observed=True).size()
     agg = Aggregation(design, kept, counts, per_cell.rename("n_trials").reset_index())
-    chosen = list(measures) if measures is not None else list(MEASURES)
+    chosen = list(measures) if measures is not None else default_measures(kept.columns)
     for m in chosen:
         if m.column not in kept.columns:
             agg.skipped[m.column] = "column not in trials.csv"

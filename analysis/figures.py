@@ -48,24 +48,29 @@ def _brackets(res: MeasureResult, family: str, method: str, alpha: float):
     return [(r.level_a, r.level_b, r.p) for r in rows.itertuples()]
 
 
-def bar_figure(res: MeasureResult, method: str, alpha: float = 0.05):
+def bar_figure(res: MeasureResult, method: str, alpha: float = 0.05,
+               labels: dict[str, dict[str, str]] | None = None):
+    """labels: factor -> level -> display label (the protocol's), for the legend."""
     bar, levels, groups = _groups(res)
+    names = (labels or {}).get(bar, {})
+    scale = res.data.measure.plot_scale
     n_bars = len(levels)
     width = 0.8 / n_bars
     # Fixed margins in inches (constrained layout costs more than the drawing itself).
     plot_w = 0.45 * n_bars * len(groups) + 0.4 * len(groups)
-    left, right, legend_w = 0.85, 0.15, 1.1
+    longest = max([len(bar)] + [len(names.get(str(lv), str(lv))) for lv in levels])
+    left, right, legend_w = 0.85, 0.1, 0.45 + 0.075 * longest
     fig_w = left + plot_w + legend_w + right
     fig = plt.figure(figsize=(fig_w, 3.4))
     ax = fig.add_axes((left / fig_w, 0.6 / 3.4, plot_w / fig_w, 2.45 / 3.4))
     top = 0.0
     for g, (label, family, rows) in enumerate(groups):
         xs = g + (np.arange(n_bars) - (n_bars - 1) / 2) * width
-        means = np.array([rows[str(lv)]["mean"] for lv in levels], dtype=float)
-        ses = np.array([rows[str(lv)]["se"] for lv in levels], dtype=float)
+        means = np.array([rows[str(lv)]["mean"] for lv in levels], dtype=float) * scale
+        ses = np.array([rows[str(lv)]["se"] for lv in levels], dtype=float) * scale
         for i, lv in enumerate(levels):
             ax.bar(xs[i], means[i], width * 0.92, yerr=ses[i], capsize=3,
-                   color=PALETTE[i % len(PALETTE)], label=str(lv) if g == 0 else None,
+                   color=PALETTE[i % len(PALETTE)], label=names.get(str(lv), str(lv)) if g == 0 else None,
                    error_kw={"elinewidth": 1})
         heights = means + np.nan_to_num(ses)
         top = max(top, float(np.nanmax(heights)))
@@ -84,7 +89,7 @@ def bar_figure(res: MeasureResult, method: str, alpha: float = 0.05):
     others = [f for f in res.data.design.factors if f != bar]
     if others:
         ax.set_xlabel(" x ".join(others))
-    ax.set_ylabel(res.data.measure.axis_label)
+    ax.set_ylabel(res.data.measure.plot_label)
     ax.set_ylim(0, top * 1.08 if top > 0 else 1)
     ax.spines[["top", "right"]].set_visible(False)
     ax.legend(title=bar, frameon=False, fontsize=8, title_fontsize=8,

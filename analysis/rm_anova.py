@@ -154,6 +154,12 @@ def rm_anova(wide: pd.DataFrame, design: Design, correction: str = "auto",
     if n < 2:
         raise AnalysisError(f"a repeated-measures ANOVA needs at least 2 participants with "
                             f"complete data, got {n}")
+    if not np.isfinite(y).all():
+        raise AnalysisError("cell means contain NaN or infinite values")
+    within = y - y.mean(axis=1, keepdims=True)
+    if np.sum(within**2) <= 1e-24 * max(1.0, float(np.sum(y**2))):
+        raise AnalysisError("the values do not vary within participants (every cell equal), so "
+                            "no F test is defined")
     sm = _statsmodels_f(wide, design)
 
     subj = y.mean(axis=1)
@@ -169,6 +175,9 @@ def rm_anova(wide: pd.DataFrame, design: Design, correction: str = "auto",
         df1, df2 = d, d * (n - 1)
         f_val, sm_df1, sm_df2, p = sm[effect]
         mine = (ss / df1) / (ss_err / df2) if ss_err > 0 else np.inf
+        if not np.isfinite(f_val):
+            raise AnalysisError(f"{effect_name(effect)}: zero error variance (every participant "
+                                f"shows the same pattern), so the F test is undefined")
         if not np.isclose(mine, f_val, rtol=1e-6, atol=1e-9) or (sm_df1, sm_df2) != (df1, df2):
             raise RuntimeError(f"internal check failed for {effect_name(effect)}: contrast F "
                                f"{mine} vs AnovaRM {f_val}")

@@ -29,6 +29,7 @@ class Summary:
     problems: list[str]                # from the storage reader
     notes: list[str]
     versions: dict[str, str]
+    labels: dict[str, dict[str, str]] = field(default_factory=dict)  # factor -> level -> label
     figures: dict[str, dict] = field(default_factory=dict)   # measure -> {"png": bytes, "stem": str}
     timings: dict[str, float] = field(default_factory=dict)
 
@@ -58,6 +59,17 @@ def protocol_levels(sessions: list[dict], factors: list[str]) -> dict[str, list[
                     out[f] = [str(x) for x in lv]
             if out:
                 return out
+    return {}
+
+
+def level_labels(sessions: list[dict]) -> dict[str, dict[str, str]]:
+    """Display labels of levels from the protocol ([levels.<factor>.<level>] label = ...)."""
+    for s in sessions:
+        table = (s.get("protocol") or {}).get("levels") or {}
+        if isinstance(table, dict) and table:
+            return {str(f): {str(lv): str(v["label"]) for lv, v in levels.items()
+                             if isinstance(v, dict) and v.get("label")}
+                    for f, levels in table.items() if isinstance(levels, dict)}
     return {}
 
 
@@ -121,7 +133,8 @@ def analyze(path: str | Path, opt: Options | None = None, measures: list[str] | 
         simulated="all" if sim.all() else "none" if not sim.any() else "some",
         protocol_hashes=sorted({str(s.get("protocol_sha256", "")) for s in data.sessions}),
         options=opt, aggregation=agg, results=results, failures=failures,
-        problems=list(data.problems), notes=notes, versions=versions())
+        problems=list(data.problems), notes=notes, versions=versions(),
+        labels=level_labels(data.sessions))
     summary.timings["read_s"] = t_read - t0
     summary.timings["statistics_s"] = time.perf_counter() - t_read
     return summary
@@ -157,7 +170,7 @@ def write_outputs(summary: Summary, out: str | Path, figures: bool = True) -> li
         method = f"tukey_{summary.options.posthoc_error}"
         for res in summary.results:
             stem = f"fig_{res.data.measure.column}"
-            fig = bar_figure(res, method, summary.options.alpha)
+            fig = bar_figure(res, method, summary.options.alpha, summary.labels)
             summary.figures[res.data.measure.column] = {**save(fig, out / "figures", stem),
                                                         "stem": stem}
             written += [out / "figures" / f"{stem}.png", out / "figures" / f"{stem}.svg"]

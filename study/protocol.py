@@ -311,7 +311,7 @@ def protocol_from_dict(raw: dict, file: str = "<protocol>", text: str = "") -> P
     try:
         model = ProtocolModel.model_validate(raw)
     except ValidationError as exc:
-        raise ProtocolError(file, [(_loc(e["loc"]), _message(e)) for e in exc.errors()]) from None
+        raise ProtocolError(file, _merge([(_loc(e["loc"]), e) for e in exc.errors()])) from None
     errors: list[tuple[str, str]] = []
     warnings: list[str] = []
     conditions = _check_and_expand(model, errors, warnings)
@@ -331,6 +331,22 @@ def _loc(loc: tuple) -> str:
             continue  # pydantic's union-branch labels are noise to a protocol author
         else:
             out += ("." if out else "") + str(part)
+    return out
+
+
+def _merge(errs: list[tuple[str, dict]]) -> list[tuple[str, str]]:
+    """One message per key: a union's branches become 'expected A or B'."""
+    by: dict[str, list[dict]] = {}
+    for loc, e in errs:
+        by.setdefault(loc, []).append(e)
+    out = []
+    for loc, es in by.items():
+        if len(es) == 1:
+            out.append((loc, _message(es[0])))
+        else:
+            what = " or ".join(e["msg"].removeprefix("Input should be ").removeprefix("input should be ")
+                               for e in es)
+            out.append((loc, f"expected {what} (got {es[0].get('input')!r})"))
     return out
 
 

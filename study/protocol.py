@@ -370,11 +370,11 @@ def _check_and_expand(m: ProtocolModel, errors: list, warnings: list) -> list[Co
             return False
         return True
 
-    if not STUDY_RE.match(m.study.name):
+    if not STUDY_RE.fullmatch(m.study.name):
         errors.append(("study.name", f"{m.study.name!r} is not a usable directory name; expected "
                        "letters, digits, '-' and '_' (at most 64, starting with a letter or digit)"))
     for f, levels in d.factors.items():
-        if not NAME_RE.match(f):
+        if not NAME_RE.fullmatch(f):
             errors.append((f"design.factors.{f}", "factor name must start with a letter and hold only "
                            "letters, digits and '_' (at most 32)"))
         if f in RESERVED_COLUMNS:
@@ -382,7 +382,7 @@ def _check_and_expand(m: ProtocolModel, errors: list, warnings: list) -> list[Co
         if not levels:
             errors.append((f"design.factors.{f}", "at least one level expected"))
         for i, lv in enumerate(levels):
-            if not NAME_RE.match(lv):
+            if not NAME_RE.fullmatch(lv):
                 errors.append((f"design.factors.{f}[{i}]", f"level {lv!r} must start with a letter and hold only "
                                "letters, digits and '_' (at most 32)"))
             if levels.index(lv) != i:
@@ -401,7 +401,7 @@ def _check_and_expand(m: ProtocolModel, errors: list, warnings: list) -> list[Co
         task_ok(t, f"timing.time_limits.{t}")
     ids = [q.id for q in m.questionnaire.likert]
     for i, q in enumerate(m.questionnaire.likert):
-        if not NAME_RE.match(q.id):
+        if not NAME_RE.fullmatch(q.id):
             errors.append((f"questionnaire.likert[{i}].id", "item id must start with a letter and hold only "
                            "letters, digits and '_'"))
         if ids.index(q.id) != i:

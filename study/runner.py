@@ -22,6 +22,7 @@ import numpy as np
 
 from study.schedule import TrialSpec
 from study.session import Session, State
+from study.storage import SessionStore
 
 TrialFn = Callable[[TrialSpec, Callable[[dict], None]], dict]
 AnswerFn = Callable[[TrialSpec, dict, np.random.Generator], dict]
@@ -80,10 +81,11 @@ def run_session(protocol_path: str | Path | None, participant: str, data_dir: st
                 session: str = "s01", on_session: Callable[[Session], None] | None = None) -> Path:
     """Run (or resume) one session to the end; returns the session directory."""
     if resume is not None:
+        owner = SessionStore(Path(resume)).read_session().get("participant")
+        if owner != participant:
+            raise ValueError(f"--resume {resume}: the session belongs to participant {owner!r}, "
+                             f"not {participant!r}")
         sess = Session.resume(resume, protocol_path=protocol_path)
-        if sess.meta["participant"] != participant:
-            raise ValueError(f"--resume {resume}: the session belongs to participant "
-                             f"{sess.meta['participant']!r}, not {participant!r}")
     else:
         if protocol_path is None:
             raise ValueError("protocol_path: a protocol file expected when not resuming")

@@ -42,7 +42,7 @@ class SessionExists(StorageError):
 
 def validate_id(value: str, what: str = "participant ID") -> str:
     """IDs become directory names: letters, digits, '-' and '_', 1-32 characters."""
-    if not isinstance(value, str) or not ID_RE.match(value) or value in (".", ".."):
+    if not isinstance(value, str) or not ID_RE.fullmatch(value) or value in (".", ".."):
         raise StorageError(f"{what} {value!r}: expected 1-32 letters, digits, '-' or '_' "
                            "(no spaces, dots or slashes)")
     return value
@@ -64,11 +64,11 @@ def timeseries_name(trial_index: int, aborted_attempt: int | None = None) -> str
     return f"trial_{trial_index:03d}_aborted{aborted_attempt}.csv"
 
 
-def _cell(v: Any) -> str:
+def _cell(v: Any, bool_int: bool = False) -> str:
     if v is None:
         return ""
     if isinstance(v, (bool, np.bool_)):
-        return "true" if v else "false"
+        return ("1" if v else "0") if bool_int else ("true" if v else "false")
     if isinstance(v, (float, np.floating)):
         v = float(v)
         return "" if math.isnan(v) else repr(v)
@@ -139,7 +139,10 @@ class TickWriter:
 
     def __init__(self, path: Path):
         self.path = path
-        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)   # never overwrite
+        try:
+            self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)   # never overwrite
+        except FileExistsError:
+            raise StorageError(f"{path}: already exists; a recorded trial is never rewritten") from None
         self.columns: list[str] | None = None
         self.rows = 0
         self.mismatched = 0      # rows whose keys differed from the header (filled/ignored)
@@ -163,7 +166,7 @@ class TickWriter:
             data = _csv_line(self.columns)
         elif flat.keys() != set(self.columns):
             self.mismatched += 1
-        data += _csv_line([_cell(flat.get(c)) for c in self.columns])
+        data += _csv_line([_cell(flat.get(c), bool_int=True) for c in self.columns])
         os.write(self._fd, data)
         self.rows += 1
 

@@ -312,10 +312,11 @@ class Session:
             self._close_ticks()
             self._summary = clean
             spec = self.current
+            # no fsync here: the ticks were just fsynced and the trial row (fsynced) follows
             if spec.questionnaire:
-                self._event("trial_finished", self.state, State.QUESTIONNAIRE, sync=True, **clean)
+                self._event("trial_finished", self.state, State.QUESTIONNAIRE, **clean)
             else:
-                self._event("trial_finished", self.state, self.state, sync=True, **clean)
+                self._event("trial_finished", self.state, self.state, **clean)
                 self._record_and_advance({})
 
     def submit_answers(self, answers: dict[str, Any]) -> None:
@@ -429,9 +430,7 @@ class Session:
         self._write_row(spec, self._summary["status"], self._summary, answers)
         self._summary = None
         self._event("trial_recorded", self.state, self.state, sync=True)
-        self.meta["updated_at"] = now_iso()
-        self._save()
-        self._advance(spec)
+        self._advance(spec)   # session.json is not rewritten per trial: resume reads trials.csv
 
     def _advance(self, spec: TrialSpec) -> None:
         self.cursor += 1

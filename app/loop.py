@@ -62,6 +62,7 @@ class InputDegradation:
         self._held = None            # (u, sample time, age at sampling)
         self._next_sample = -math.inf
         self._queue: deque = deque()
+        self._last_out = None        # newest sample through the link
 
     def quantize(self, u: np.ndarray) -> np.ndarray:
         n = self.quantize_levels
@@ -76,9 +77,10 @@ class InputDegradation:
         if self.rate_hz <= 0 or t >= self._next_sample - 1e-9 or self._held is None:
             self._held = (u, t, age_ms)
             if self.rate_hz > 0:
+                # next report one period on; if the loop fell behind, one period from now
                 period = 1.0 / self.rate_hz
-                self._next_sample = max(self._next_sample + period, t + period - 1e-9) \
-                    if math.isfinite(self._next_sample) else t + period
+                nxt = self._next_sample + period if math.isfinite(self._next_sample) else t + period
+                self._next_sample = nxt if nxt > t else t + period
         held_u, t_sample, age0 = self._held
         self._queue.append((t, held_u, t_sample, age0))
         delay = self.latency_ms / 1000.0
@@ -87,7 +89,7 @@ class InputDegradation:
             out = self._queue.popleft()
         if out is not None:
             self._last_out = out
-        elif not hasattr(self, "_last_out") or self._last_out is None:
+        elif self._last_out is None:
             return np.zeros_like(u), NAN      # nothing has arrived through the link yet
         _, u_out, t_sample, age0 = self._last_out
         return u_out.copy(), age0 + (t - t_sample) * 1000.0
@@ -125,6 +127,7 @@ class TrialRunner:
         self._active = 0
         self.finished = False
         self.goal_reached = False
+        self.last_error: str | None = None
         self._diag_keys = self._probe_diagnostics()
 
     def _probe_diagnostics(self) -> list[str]:
@@ -175,22 +178,31 @@ class TrialRunner:
         proj = np.full(self.k, NAN)
         c1 = c2 = c3 = c = 0.0
         diag: dict = {}
+        assist_ok = 1
         if hold:
             s_user, target = s.copy(), s.copy()
-            self.robot.set_target_world(self.robot.ee_world())
+            if hasattr(self.robot, "hold"):
+                self.robot.hold()
+            else:
+                self.robot.set_target_world(self.robot.ee_world())
         else:
             s_user = s + self.v_max * u * self.dt
             target = s_user
             if self.assistant is not None:
+                # A failing assistant must not stop a live session: fall back to the raw input.
                 try:
                     r = self.assistant.step(s, s_user)
-                    if np.all(np.isfinite(r.target)):
-                        target = np.asarray(r.target, float)
-                        proj = np.asarray(r.projection, float)
-                        c1, c2, c3, c = float(r.c1), float(r.c2), float(r.c3), float(r.confidence)
+                    r_target = np.asarray(r.target, float)
+                    if r_target.shape == s.shape and np.all(np.isfinite(r_target)):
+                        target = r_target
+                        proj = np.asarray(r.projection, float).reshape(self.k)
+                        c1, c2, c3, c = (float(np.clip(x, 0.0, 1.0)) for x in (r.c1, r.c2, r.c3, r.confidence))
+                    else:
+                        assist_ok = 0
                     diag = r.diagnostics
-                except ValueError:
-                    diag = {"assist_error": 1.0}
+                except Exception as exc:      # noqa: BLE001 - logged in the record and last_error
+                    assist_ok = 0
+                    self.last_error = f"assistant.step: {exc!r}"
             self.robot.set_target_world(self.task.to_world(target))
         self.robot.step_control(self.dt)
 
@@ -203,7 +215,7 @@ class TrialRunner:
         rec.update(c1=c1, c2=c2, c3=c3, c=c, deviation_m=self.task.deviation(s),
                    input_age_ms=age, paused=int(bool(paused)))
         rec.update(progress=self.task.progress(s), ik_error_m=self.robot.last_ik.error_m,
-                   ik_clamped=int(self.robot.last_ik.clamped), input_ok=int(ok))
+                   ik_clamped=int(self.robot.last_ik.clamped), input_ok=int(ok), assist_ok=assist_ok)
         for key in self._diag_keys:
             v = diag.get(key, NAN)
             rec[key] = float(v) if isinstance(v, (int, float, np.floating, np.integer)) else NAN

@@ -24,15 +24,16 @@ from .kinematics import Kinematics
 
 @dataclass(frozen=True)
 class IKConfig:
-    gain: float = 0.9                 # fraction of the (clamped) error removed per step
+    gain: float = 1.0                 # fraction of the (clamped) error removed per step
     rot_weight_m: float = 0.3         # metres of position error worth one radian of tilt
     damping: float = 0.05             # lambda at a singularity
     sigma_min: float = 0.08           # singular value below which damping fades in
+    sigma_null: float = 0.01          # below this a direction fades out of the null-space projector
     max_error_m: float = 0.05         # per-step position error clamp
     posture_gain: float = 2.0         # 1/s, null-space pull toward the rest posture
     limit_margin: float = 0.03        # rad kept clear of each joint limit
     max_joint_speed: tuple = (1.39, 1.39, 1.39, 1.39, 1.22, 1.22, 1.22)   # rad/s, Gen3 spec
-    reach_fraction: float = 0.97      # of the shoulder-to-wrist chain's straight length
+    reach_fraction: float = 0.95      # of the shoulder-to-wrist chain's straight length
     min_radius_m: float = 0.18        # keep the target off the base column
     min_height_m: float = 0.01        # ee site above the table top (z = 0)
     iterations: int = 2               # DLS iterations per control step
@@ -60,18 +61,30 @@ class DiffIK:
         self.hi = np.where(kin.limited, kin.upper - self.cfg.limit_margin, np.inf)
         self._set_workspace()
 
-    def _set_workspace(self) -> None:
-        """Workspace for the wrist point (the last joint's anchor), which is rigid with the
-        end effector, so with the orientation fixed it sits at p + R* @ offset: its reach
-        about the shoulder (second joint's anchor) is the straight length of the chain."""
+    def _anchors(self, q):
         m, d = self.kin.model, self.kin.data
-        pin.framesForwardKinematics(m, d, self.kin._pin_q(self.q_rest))
-        anchors = [d.oMi[m.getJointId(n)].translation.copy() for n in self.kin.joint_names]
+        pin.framesForwardKinematics(m, d, self.kin._pin_q(q))
         M = d.oMf[self.kin.frame_id]
+        return [d.oMi[m.getJointId(n)].translation.copy() for n in self.kin.joint_names], M
+
+    def _set_workspace(self) -> None:
+        """Workspace of the wrist point: the most proximal joint anchor that is rigid with the
+        end effector once its pose is fixed (the last anchor, or the one before it when it
+        lies on the last joint's axis, as on the Gen3). Its reach about the shoulder (the
+        second joint's anchor) is the straight length of the chain between them."""
+        anchors, M = self._anchors(self.q_rest)
+        wrist_i = len(anchors) - 1
+        if len(anchors) >= 3:
+            q2 = self.q_rest.copy()
+            q2[-1] += 0.7
+            anchors2, M2 = self._anchors(q2)
+            a = M.rotation.T @ (anchors[-2] - M.translation)
+            b = M2.rotation.T @ (anchors2[-2] - M2.translation)
+            if np.linalg.norm(a - b) < 1e-9:
+                wrist_i = len(anchors) - 2
         self.shoulder = anchors[1] if len(anchors) > 1 else anchors[0]
-        wrist = anchors[-1]
-        self.wrist_offset = M.rotation.T @ (wrist - M.translation)    # in the ee frame
-        chain = anchors[1:] if len(anchors) > 1 else anchors
+        self.wrist_offset = M.rotation.T @ (anchors[wrist_i] - M.translation)    # in the ee frame
+        chain = anchors[1:wrist_i + 1] if len(anchors) > 1 else anchors
         length = float(sum(np.linalg.norm(b - a) for a, b in zip(chain, chain[1:])))
         self.reach = self.cfg.reach_fraction * length
 
@@ -145,7 +158,11 @@ class DiffIK:
             Jpinv = (Vt.T * inv) @ U.T
             r = e - J[:, ~free] @ fixed_step[~free]
             dq_f = Jpinv @ r
-            null = np.eye(Jf.shape[1]) - Jpinv @ Jf
+            # Null-space projector: exact (not the damped one) away from singularities, so the
+            # posture pull never moves the end effector; near one, a direction fades out of the
+            # row space smoothly instead of switching, which would make the arm jerk.
+            w = np.minimum(1.0, (S / self.cfg.sigma_null) ** 2) if S.size else S
+            null = np.eye(Jf.shape[1]) - (Vt.T * w) @ Vt
             dq_f += null @ (self.cfg.posture_gain * dt * posture[free])
             dq[:] = fixed_step
             dq[free] = dq_f

@@ -9,7 +9,8 @@
   Arm geoms do not collide: the study needs the arm to follow its IK target, and
   the target is kept above the table by the IK's workspace clamp instead.
   Site "ee" is the cup's bottom centre; the study's planar task plane
-  (study/tasks.py PLANAR_FRAME, z = 0.10) is the top of the board "task_board".
+  (study/tasks.py PLANAR_FRAME, z = 0.10) is 2 mm above the board "task_board",
+  so the path drawn on the plane and the cup's bottom show just above it.
 -->
 <mujoco model="kinova_gen3_cup">
   <compiler angle="radian" autolimits="true"/>
@@ -45,11 +46,11 @@
       <geom type="cylinder" material="ring" contype="0" conaffinity="0" group="1"/>
     </default>
     <default class="large">
-      <joint damping="0.5" armature="0.12"/>
+      <joint damping="0.1" armature="0.12"/>
       <general forcerange="-39 39"/>
     </default>
     <default class="small">
-      <joint damping="0.2" armature="0.06"/>
+      <joint damping="0.05" armature="0.06"/>
       <general forcerange="-13 13"/>
     </default>
   </default>
@@ -64,7 +65,7 @@
     <geom name="table_leg_2" class="visual" type="box" pos="0.80 -0.55 -0.38" size="0.025 0.025 0.36" material="table"/>
     <geom name="table_leg_3" class="visual" type="box" pos="-0.20 0.55 -0.38" size="0.025 0.025 0.36" material="table"/>
     <geom name="table_leg_4" class="visual" type="box" pos="-0.20 -0.55 -0.38" size="0.025 0.025 0.36" material="table"/>
-    <!-- Task board: its top face is the planar task plane z = 0.10 (task origin x = 0.42). -->
+    <!-- Task board: top face 2 mm under the planar task plane z = 0.10 (task origin x = 0.42). -->
     <geom name="task_board" class="visual" type="box" pos="0.42 0 0.049" size="0.22 0.32 0.049" material="board"/>
     <site name="task_origin" pos="0.42 0 0.10" size="0.004" rgba="0.2 0.4 0.9 1"/>
 

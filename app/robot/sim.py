@@ -138,6 +138,10 @@ class Robot:
             raise ValueError(f"set_target_world: expected a finite xyz, got {np.asarray(xyz).tolist()}")
         self.target = x.copy()
 
+    def hold(self) -> None:
+        """Stop where the arm is commanded to be: it finishes its servo lag and stays."""
+        self.target = self.kin.fk(self.q_cmd)[0]
+
     def step_control(self, dt: float = 1 / 60) -> IKInfo:
         """One control period: IK toward the target, then dt of physics."""
         if not (np.isfinite(dt) and dt > 0):

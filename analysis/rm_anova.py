@@ -10,6 +10,7 @@ on F; a disagreement is a bug and raises.
 """
 from __future__ import annotations
 
+import contextlib
 import itertools
 from dataclasses import dataclass
 
@@ -19,6 +20,17 @@ from scipy import stats
 from statsmodels.stats.anova import AnovaRM
 
 CORRECTIONS = ("auto", "gg", "hf", "none")
+
+try:  # present wherever scikit-learn is; without it the results are the same, only slower
+    from threadpoolctl import threadpool_limits
+except ImportError:  # pragma: no cover
+    threadpool_limits = None
+
+
+def _one_blas_thread():
+    """AnovaRM's OLS pseudo-inverse is small; OpenBLAS threads only contend on a busy machine
+    (measured 1.36 s vs 0.044 s for one 360 x 300 SVD on 2 loaded cores)."""
+    return threadpool_limits(1, "blas") if threadpool_limits else contextlib.nullcontext()
 
 
 class AnalysisError(ValueError):
@@ -129,7 +141,8 @@ def _statsmodels_f(wide: pd.DataFrame, design: Design) -> dict[tuple[str, ...], 
     cell_idx = long["cell"].str[1:].astype(int).to_numpy()
     for i, code in enumerate(codes):
         long[code] = [design.cells[j][i] for j in cell_idx]
-    table = AnovaRM(long, "y", "subj", within=codes).fit().anova_table
+    with _one_blas_thread():
+        table = AnovaRM(long, "y", "subj", within=codes).fit().anova_table
     out = {}
     for effect in design.effects():
         key = ":".join(codes[design.factors.index(f)] for f in effect)
@@ -140,12 +153,14 @@ def _statsmodels_f(wide: pd.DataFrame, design: Design) -> dict[tuple[str, ...], 
 
 
 def rm_anova(wide: pd.DataFrame, design: Design, correction: str = "auto",
-             alpha: float = 0.05) -> pd.DataFrame:
+             alpha: float = 0.05, statsmodels: bool = True) -> pd.DataFrame:
     """One row per effect: F test, effect sizes, sphericity, corrected df and p.
 
     correction: "auto" applies Greenhouse-Geisser when Mauchly's test is significant
     (or not testable), "gg"/"hf" always correct effects with more than one df,
     "none" never does. The chosen line is in df1_rep, df2_rep, p_rep, correction.
+    statsmodels=False takes F from the contrasts alone (used for the many one-way simple
+    effects, where AnovaRM's dummy-coded OLS dominates the run time).
     """
     if correction not in CORRECTIONS:
         raise AnalysisError(f"correction must be one of {CORRECTIONS}, got {correction!r}")
@@ -160,7 +175,7 @@ def rm_anova(wide: pd.DataFrame, design: Design, correction: str = "auto",
     if np.sum(within**2) <= 1e-24 * max(1.0, float(np.sum(y**2))):
         raise AnalysisError("the values do not vary within participants (every cell equal), so "
                             "no F test is defined")
-    sm = _statsmodels_f(wide, design)
+    sm = _statsmodels_f(wide, design) if statsmodels else None
 
     subj = y.mean(axis=1)
     ss_subjects = n_cells * float(np.sum((subj - subj.mean()) ** 2))
@@ -173,8 +188,12 @@ def rm_anova(wide: pd.DataFrame, design: Design, correction: str = "auto",
         ss_err = float(np.sum(zc**2))
         cov = zc.T @ zc / (n - 1)
         df1, df2 = d, d * (n - 1)
-        f_val, sm_df1, sm_df2, p = sm[effect]
         mine = (ss / df1) / (ss_err / df2) if ss_err > 0 else np.inf
+        if sm is None:
+            f_val, sm_df1, sm_df2 = mine, df1, df2
+            p = float(stats.f.sf(mine, df1, df2)) if np.isfinite(mine) else 0.0
+        else:
+            f_val, sm_df1, sm_df2, p = sm[effect]
         if not np.isfinite(f_val):
             raise AnalysisError(f"{effect_name(effect)}: zero error variance (every participant "
                                 f"shows the same pattern), so the F test is undefined")

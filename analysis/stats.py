@@ -87,7 +87,7 @@ def analyse(md: MeasureData, opt: Options) -> MeasureResult:
     if simple is not None:
         for label, table in simple_tables(wide, design, simple):
             one = Design((simple,), (tuple(table.columns),))
-            row = rm_anova(table, one, opt.correction, opt.alpha)
+            row = rm_anova(table, one, opt.correction, opt.alpha, statsmodels=False)
             row["effect"] = f"{simple} within {label}"
             row.insert(0, "kind", "simple")
             simple_rows.append(row)

@@ -12,7 +12,6 @@ that writes realistic tick records, used by the crash test and for dry runs.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from pathlib import Path

@@ -8,6 +8,8 @@ import string
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from rich.console import Console
 from rich.table import Table
 
@@ -55,7 +57,7 @@ def balance_tables(name: str, b: Balance) -> list[tuple[str, Table]]:
 def verdict(name: str, b: Balance) -> str:
     pc = b.position_counts
     n = len(b.conditions)
-    off = b.carryover_counts[~__import__("numpy").eye(n, dtype=bool)] if n > 1 else pc.ravel()[:0]
+    off = b.carryover_counts[~np.eye(n, dtype=bool)] if n > 1 else pc.ravel()[:0]
     p_txt = (f"each condition {pc.min()}x in every position" if b.positions_balanced
              else f"NOT balanced (counts {pc.min()}-{pc.max()})")
     c_txt = ("no carry-over pairs (1 condition)" if n < 2 else
@@ -93,7 +95,6 @@ def run(args: argparse.Namespace) -> int:
             cells += [f"[bold]{c}[/bold]" if (k % 2 and d.block_by) else c for c in block]
         table.add_row(str(p), *cells)
     out.print(table)
-    bal = {}
     if args.first == 0:
         bal = design_balance(protocol, n)
     else:  # balance of the listed participants only

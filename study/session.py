@@ -191,6 +191,18 @@ class Session:
         meta = store.read_session()
         if meta.get("status") in FINAL:
             raise SessionError(f"{store.session_json}: session is already {meta['status']}; nothing to resume")
+        store.lock()                       # before any repair: nobody else may be writing
+        try:
+            return cls._resume(store, protocol_path, clock)
+        except BaseException:
+            store.unlock()
+            raise
+
+    @classmethod
+    def _resume(cls, store: SessionStore, protocol_path, clock) -> "Session":
+        meta = store.read_session()        # re-read under the lock
+        if meta.get("status") in FINAL:
+            raise SessionError(f"{store.session_json}: session is already {meta['status']}; nothing to resume")
         repairs = store.repair()
         protocol = protocol_from_dict(meta["protocol"], f"{store.session_json} (protocol copy)",
                                       meta.get("protocol_toml", ""))
@@ -228,6 +240,8 @@ class Session:
         meta["updated_at"] = now_iso()
         store.write_session(meta)
         s._event("session_resumed", None, state, sync=True, **notes)
+        if state == State.DONE:
+            store.unlock()
         return s
 
     # ------------------------------------------------------------ queries
@@ -309,14 +323,14 @@ class Session:
         with self._lock:
             self._require("finish_trial")
             clean = check_summary(summary)
+            extra = {k: v for k, v in summary.items() if k not in clean and isinstance(v, (int, float, str, bool))}
             self._close_ticks()
             self._summary = clean
             spec = self.current
             # no fsync here: the ticks were just fsynced and the trial row (fsynced) follows
-            if spec.questionnaire:
-                self._event("trial_finished", self.state, State.QUESTIONNAIRE, **clean)
-            else:
-                self._event("trial_finished", self.state, self.state, **clean)
+            nxt = State.QUESTIONNAIRE if spec.questionnaire else self.state
+            self._event("trial_finished", self.state, nxt, **clean, **({"extra": extra} if extra else {}))
+            if not spec.questionnaire:
                 self._record_and_advance({})
 
     def submit_answers(self, answers: dict[str, Any]) -> None:
@@ -369,9 +383,12 @@ class Session:
             self._event(str(type)[:64], self.state, self.state, **fields)
 
     def close(self) -> None:
+        """Close files and release the session lock (resume can then reopen it)."""
         with self._lock:
             if self._ticks is not None:
                 self._ticks.close()
+                self._ticks = None
+            self.store.unlock()
 
     # ------------------------------------------------------------ internals
     def _require(self, action: str) -> None:
@@ -450,6 +467,7 @@ class Session:
         self.meta["ended_at"] = self.meta["updated_at"] = now_iso()
         self._save()
         self._event(type, self.state, State.DONE, status=status, sync=True, **fields)
+        self.store.unlock()
 
     def _save(self) -> None:
         try:

@@ -13,6 +13,7 @@ reader skips it and says so.
 from __future__ import annotations
 
 import csv
+import fcntl
 import io
 import json
 import math
@@ -203,9 +204,30 @@ class SessionStore:
         root.mkdir(parents=True, exist_ok=True)
         (root / "timeseries").mkdir(exist_ok=True)
         store = cls(root)
+        store.lock()
         if not store.trials.exists():
             _append(store.trials, _csv_line(columns), sync=True)
         return store
+
+    def lock(self) -> None:
+        """Hold an exclusive lock on the session for this process (released on close or
+        death), so two servers or runners can never write one session at once."""
+        if getattr(self, "_lock_fd", -1) >= 0:
+            return
+        fd = os.open(self.root / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise StorageError(f"{self.root}: the session is open in another process or session object; "
+                               "close it first") from None
+        self._lock_fd = fd
+
+    def unlock(self) -> None:
+        fd = getattr(self, "_lock_fd", -1)
+        if fd >= 0:
+            os.close(fd)        # closing the descriptor releases the flock
+            self._lock_fd = -1
 
     def write_session(self, meta: dict[str, Any]) -> None:
         write_json_atomic(self.session_json, meta)

@@ -281,12 +281,26 @@ def test_resume_continues_at_first_unfinished_trial(protocol, tmp_path):
 
 def test_resume_before_consent_asks_again(protocol, tmp_path):
     s = Session.create(protocol, "P01", tmp_path, participant_index=0)
+    s.close()
     assert Session.resume(s.path).state == State.CONSENT
+
+
+def test_an_open_session_cannot_be_opened_twice(protocol, tmp_path):
+    s = Session.create(protocol, "P01", tmp_path, participant_index=0)
+    s.consent(True)
+    before = s.store.events.read_bytes()
+    with pytest.raises(StorageError, match="open in another process"):
+        Session.resume(s.path)              # e.g. a second server on the same session
+    assert s.store.events.read_bytes() == before
+    s.close()
+    r = Session.resume(s.path)
+    assert r.state == State.INSTRUCTIONS
 
 
 def test_resume_uses_stored_protocol_and_notes_a_changed_file(protocol, tmp_path):
     s = Session.create(protocol, "P01", tmp_path, participant_index=0)
     s.consent(True)
+    s.close()
     changed = tmp_path / "changed.toml"
     changed.write_text(TOML.replace("every = 1", "every = 0"))
     r = Session.resume(s.path, protocol_path=changed)

@@ -113,7 +113,7 @@ def run_session(protocol_path: str | Path | None, participant: str, data_dir: st
             elif st == State.QUESTIONNAIRE:
                 spec = sess.current
                 rng = np.random.default_rng([seed, spec.trial_index, 1])
-                sess.submit_answers(answer_fn(spec, sess._summary or {}, rng))
+                sess.submit_answers(answer_fn(spec, sess.pending_summary or {}, rng))
             elif st == State.PAUSED:
                 sess.unpause()
             else:  # pragma: no cover - every state is handled above

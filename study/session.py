@@ -251,11 +251,16 @@ class Session:
 
     @property
     def progress(self) -> dict[str, int]:
+        """Trials done so far (by position in the schedule), overall and in the main block."""
         main = [t for t in self.schedule if t.block == "main"]
         return {"trial": self.cursor, "total": len(self.schedule),
-                "main_done": sum(1 for t in main if t.trial_index < (self.current.trial_index
-                                                                    if self.current else 1 << 30)),
+                "main_done": sum(1 for t in self.schedule[: self.cursor] if t.block == "main"),
                 "main_total": len(main)}
+
+    @property
+    def pending_summary(self) -> dict[str, Any] | None:
+        """The summary of the trial whose questionnaire is open (None otherwise)."""
+        return dict(self._summary) if self._summary else None
 
     @property
     def path(self) -> Path:

@@ -193,3 +193,42 @@ def test_reader_on_empty_or_missing_dir(tmp_path):
         read_study(tmp_path / "none")
     d = read_study(tmp_path)
     assert d.trials.empty and list(d.trials.columns)[:3] == ["participant", "session", "trial_index"]
+
+
+def test_reader_at_every_cut_of_trials_csv(study, tmp_path):
+    """Cut trials.csv anywhere: the reader keeps exactly the whole rows and reports a
+    torn last line exactly when the cut is inside a line."""
+    import shutil
+    src = study / "P01/s01"
+    data = (src / "trials.csv").read_bytes()
+    header_end = data.index(b"\n") + 1
+    ends = [i + 1 for i, b in enumerate(data) if b == ord("\n")]
+    for cut in list(range(header_end, len(data) + 1, 7)) + ends:
+        dst = tmp_path / f"cut{cut}"
+        shutil.copytree(src, dst)
+        (dst / "trials.csv").write_bytes(data[:cut])
+        d = read_study(dst)
+        whole = sum(1 for e in ends if e <= cut) - 1
+        assert len(d.trials) == whole, cut
+        torn = cut not in ends
+        assert any("last line truncated" in p for p in d.problems) == torn, (cut, d.problems)
+        shutil.rmtree(dst)
+
+
+def test_resume_repairs_a_torn_row_and_keeps_whole_ones(tmp_path):
+    proto = tmp_path / "mini.toml"
+    proto.write_text(TOML)
+    from study.session import Session
+    s = Session.create(proto, "P01", tmp_path / "data", participant_index=0)
+    s.consent(True); s.proceed(); s.proceed(); s.start_trial()
+    s.tick({"tick": 0, "t_s": 0.0})
+    s.finish_trial({"duration_s": 1.0, "mean_deviation_m": 0.0, "max_deviation_m": 0.0, "goal_reached": True})
+    s.close()
+    whole = s.store.trials.read_bytes()
+    with open(s.store.trials, "ab") as f:
+        f.write(b"P01,s01,1,main,no")              # what a kill during a write could leave
+    r = Session.resume(s.path)
+    assert r.store.trials.read_bytes().startswith(whole)
+    assert b"P01,s01,1,main,no\n" not in r.store.trials.read_bytes()
+    ev = [json.loads(x) for x in r.store.events.read_text().splitlines()]
+    assert any("torn last line of 17 bytes" in " ".join(e.get("repairs", [])) for e in ev)

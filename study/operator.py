@@ -16,7 +16,8 @@ Model, per control tick (any rate; dt is taken from successive `act` calls):
 Complacent mode (optional): once the operator feels assistance (measured motion
 departs from what its own commands would give, for `complacent_onset_s`), it
 stops steering and pushes toward the goal in one fixed direction, as the paper
-observed; it steers again only close to the goal.
+observed; it steers again close to the goal, or when it finds itself more than
+`complacent_recover_m` off the path (and may relax again once it feels help).
 """
 from __future__ import annotations
 
@@ -40,6 +41,7 @@ class OperatorParams:
     deadzone: float = 0.08
     complacent: bool = False
     complacent_onset_s: float = 0.6
+    complacent_recover_m: float = 0.04   # this far off the path, a complacent operator steers again
     v_max: float = 0.08               # m/s at full stick; what the operator expects
 
     def __post_init__(self):
@@ -48,7 +50,8 @@ class OperatorParams:
             v = getattr(self, name)
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"OperatorParams.{name} must be a positive number, got {v!r}")
-        for name in ("reaction_delay_s", "switch_distance_m", "noise_std", "complacent_onset_s"):
+        for name in ("reaction_delay_s", "switch_distance_m", "noise_std", "complacent_onset_s",
+                     "complacent_recover_m"):
             v = getattr(self, name)
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"OperatorParams.{name} must be >= 0, got {v!r}")
@@ -76,6 +79,7 @@ class OperatorParams:
             deadzone=float(rng.uniform(0.05, 0.10)),
             complacent=complacent,
             complacent_onset_s=float(rng.uniform(0.4, 1.0)),
+            complacent_recover_m=float(rng.uniform(0.03, 0.06)),
             v_max=v_max,
         )
 
@@ -116,6 +120,7 @@ class SimulatedOperator:
         self._expected = np.zeros(self.k)
         self._felt_s = 0.0
         self.complacent_active = False
+        self.recoveries = 0                    # times complacency ended because it drifted off
         self._push_dir = None
         b = np.zeros(self.k)
         nb = min(self.k, len(self.params.bias))
@@ -155,6 +160,12 @@ class SimulatedOperator:
         self._sigma = max(self._sigma, sigma)
         to_goal = task.goal - seen
         dist_goal = float(np.linalg.norm(to_goal))
+        if self.complacent_active and task.deviation(seen) > p.complacent_recover_m:
+            # dragged too far off: take over again (and may relax again later)
+            self.complacent_active, self._felt_s = False, 0.0
+            self._moved[:] = 0.0
+            self._expected[:] = 0.0
+            self.recoveries += 1
         if self.complacent_active and dist_goal > p.slow_radius_m + p.lookahead_m:
             return self._push_dir * p.speed
         aim_sigma = self._sigma + p.lookahead_m

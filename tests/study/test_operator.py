@@ -127,18 +127,33 @@ def test_switches_constraint_at_the_corner():
 
 def test_complacent_operator_pushes_one_direction_once_assistance_is_felt():
     task = get_task("semicircle")
-    p = OperatorParams(noise_std=0.0, complacent=True, complacent_onset_s=0.3)
+    p = OperatorParams(noise_std=0.0, complacent=True, complacent_onset_s=0.3, speed=0.5)
 
-    def strong_assist(s, step):   # the "robot" slides along the chord toward the goal
-        g = task.goal - s
-        return 0.08 * DT * g / np.linalg.norm(g)
+    def path_assist(s, step):      # the "robot" carries it along the path at full speed, not at 0.5
+        _, t, sigma = task.closest(s)
+        return 0.08 * DT * task.tangent_at(sigma + 0.01) + (task.closest(s)[0] - s) * 0.5
 
     op = SimulatedOperator(task, p, seed=0)
-    us, _ = point_mass_run(task, op, steps=150, assist=strong_assist)
-    assert op.complacent_active
+    us, states = point_mass_run(task, op, steps=150, assist=path_assist)
+    assert op.complacent_active and op.recoveries == 0
     late = us[-30:]
     np.testing.assert_allclose(late, np.repeat(late[:1], len(late), axis=0), atol=1e-6)
+    g = task.goal - task.start          # it pushes roughly toward the goal, not along the path
+    assert late[0] @ g / (np.linalg.norm(late[0]) * np.linalg.norm(g)) > 0.95
     # no assistance: the motion is what the stick asks, never felt
     op2 = SimulatedOperator(task, p, seed=0)
     point_mass_run(task, op2, steps=300)
     assert not op2.complacent_active
+
+
+def test_complacent_operator_takes_over_when_dragged_off_the_path():
+    task = get_task("semicircle")
+    p = OperatorParams(noise_std=0.0, complacent=True, complacent_onset_s=0.3, complacent_recover_m=0.03)
+
+    def chord_assist(s, step):     # the "robot" cuts straight across toward the goal
+        g = task.goal - s
+        return 0.08 * DT * g / np.linalg.norm(g)
+
+    op = SimulatedOperator(task, p, seed=0)
+    _, states = point_mass_run(task, op, steps=400, assist=chord_assist)
+    assert op.recoveries >= 1

@@ -15,6 +15,8 @@ import pandas as pd
 from analysis import apa
 from analysis.apa import number
 
+MAX_PROBLEMS = 20
+
 PAPER_NOTE = (
     "Mehr, Horowitz and Dragan (CDC 2016) print F(2, 56) for their 9-participant 2 x 3 "
     "within-subject design. A repeated-measures ANOVA of 9 participants gives error df "
@@ -87,6 +89,32 @@ def _posthoc_table(ph: pd.DataFrame, method: str) -> pd.DataFrame:
     })
 
 
+def _glance_table(results) -> pd.DataFrame:
+    """Measure x effect: the reported F test, one line each (simple effects left to the sections)."""
+    rows = []
+    for res in results:
+        for _, r in res.anova[res.anova["kind"] != "simple"].iterrows():
+            rows.append({"Measure": res.data.measure.label, "n": int(r["n"]), "Effect": r["effect"],
+                         "Result": apa.effect_sentence(r), "": apa.stars(r["p_rep"])})
+    return pd.DataFrame(rows)
+
+
+def _pair_sentences(ph: pd.DataFrame, method: str, alpha: float, unit: str) -> list[str]:
+    """One sentence per significant pair, e.g. 'task=line: none > c3, diff = 2.80 s, ...'."""
+    rows = ph[(ph["method"] == method) & (ph["p"] < alpha)]
+    out = []
+    for r in rows.itertuples():
+        hi, lo = (r.level_a, r.level_b) if r.diff > 0 else (r.level_b, r.level_a)
+        sign = 1 if r.diff > 0 else -1
+        ci = sorted((sign * r.ci_low, sign * r.ci_high))
+        where = ("within " + r.family.split(" within ", 1)[1] if " within " in r.family
+                 else f"{r.family}, main effect")
+        out.append(f"{where}: {hi} > {lo}, difference = {number(abs(r.diff))}{unit}, 95% CI "
+                   f"[{number(ci[0])}, {number(ci[1])}], q({r.k}, {r.df}) = {r.value:.2f}, "
+                   f"{apa.p_value(r.p)}")
+    return out or [f"no pair differs at alpha = {alpha:g}"]
+
+
 def _descriptive_table(desc: pd.DataFrame, factors) -> pd.DataFrame:
     out = desc[list(factors)].astype(str).copy()
     for col, name in (("mean", "M"), ("sd", "SD"), ("se", "SE")):
@@ -122,19 +150,30 @@ def blocks(summary) -> list[tuple]:
                                                                      agg.design.levels))
               + f", all within-subject. Generated {dt.datetime.now().isoformat(timespec='seconds')}."))
 
+    b.append(("h2", "Results at a glance"))
+    b.append(("table", _glance_table(summary.results)))
+
     b.append(("h2", "Trials and exclusions"))
     c = agg.counts
     items = [f"{c['trials_total']} trials recorded; {c['excluded_practice']} practice trials excluded"]
     items += [f"{v} {k.removeprefix('excluded_')} trials excluded" for k, v in c.items()
               if k.startswith("excluded_") and k != "excluded_practice"]
-    items.append(f"{c['included']} trials analysed ({c['included_timeouts']} of them timed out; a "
-                 "timeout keeps its measured time and deviation)")
+    if c["included_timeouts"]:
+        items.append(f"{c['included']} trials analysed, {c['included_timeouts']} of them timed out "
+                     "(a timeout keeps its deviation and its time, which is the time limit: times "
+                     "are censored there)")
+    else:
+        items.append(f"{c['included']} trials analysed, none timed out")
     items.append("each participant's value in a cell is the mean over its repetitions")
     items += _exclusion_lines(agg.measures)
     items += [f"{m}: not analysed ({why})" for m, why in agg.skipped.items()]
     items += [f"{m}: not analysed - {why}" for m, why in summary.failures.items()]
     items += [f"note: {n}" for n in summary.notes]
-    items += [f"reader: {p}" for p in summary.problems]
+    shown = summary.problems[:MAX_PROBLEMS]
+    items += [f"reader: {p}" for p in shown]
+    if len(summary.problems) > len(shown):
+        items.append(f"reader: ... and {len(summary.problems) - len(shown)} more problems "
+                     "(run the storage reader on the folder for the full list)")
     b.append(("ul", items))
 
     for res in summary.results:
@@ -144,7 +183,7 @@ def blocks(summary) -> list[tuple]:
         b.append(("p", f"n = {n} participants with every cell."))
         if m.column in summary.figures:
             b.append(("img", m.column, f"{m.label}: mean per condition, error bars +-1 SE "
-                      f"(between participants); brackets: {method.replace('_', ' ')} "
+                      f"(between participants); brackets: Tukey HSD ({opt.posthoc_error} error) "
                       f"p < {opt.alpha:g} (* < .05, ** < .01, *** < .001)."))
         b.append(("ul", [f"{_effect_words(r.effect).capitalize()}: {apa.effect_sentence(r)}."
                          for _, r in res.anova.iterrows()]))
@@ -158,6 +197,8 @@ def blocks(summary) -> list[tuple]:
             b.append(("table", _sphericity_table(res.anova)))
         if not res.posthoc.empty:
             b.append(("h3", f"Post-hoc: Tukey HSD ({opt.posthoc_error} error)"))
+            b.append(("ul", _pair_sentences(res.posthoc, method, opt.alpha,
+                                            f" {m.unit}" if m.unit in ("s", "m") else "")))
             b.append(("table", _posthoc_table(res.posthoc, method)))
             b.append(("h3", "Robustness: paired t-tests, Holm-adjusted"))
             b.append(("table", _posthoc_table(res.posthoc, "paired_t_holm")))

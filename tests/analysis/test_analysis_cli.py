@@ -110,3 +110,21 @@ def test_runs_on_sessions_written_by_the_protocol_engine(tmp_path):
     assert "duration_s: not analysed" in md and "do not vary within participants" in md
     legend = (out / "figures" / "fig_mean_deviation_m.svg").read_text()
     assert "none" in legend and "c1" in legend
+
+
+def test_damaged_files_are_reported_and_the_rest_analysed(tmp_path):
+    study = write_study(tmp_path / "data", SyntheticStudy(study="torn", participants=4, seed=2))
+    trials = study / "P02" / "S1" / "trials.csv"
+    data = trials.read_bytes()
+    trials.write_bytes(data[:-25])                      # a torn last line, as after a crash
+    (study / "P03" / "S1" / "session.json").write_text("{not json")
+    out = tmp_path / "out"
+    assert main(["analyze", str(study), "--out", str(out), "--no-figures",
+                 "--measures", "duration_s"]) == 0
+    md = (out / "report.md").read_text()
+    assert "last line truncated" in md and "not valid JSON" in md
+    anova = pd.read_csv(out / "anova.csv")
+    # P03 unreadable; P02 lost only the torn trial, so its last cell misses a repetition
+    assert set(anova["n"]) == {3}
+    desc = pd.read_csv(out / "descriptives.csv")
+    assert desc["trials"].sum() == 3 * 6 * 3 - 1

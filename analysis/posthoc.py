@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import warnings
 
 import numpy as np
 import pandas as pd
@@ -78,7 +79,9 @@ def paired_holm(table: pd.DataFrame, alpha: float = 0.05) -> pd.DataFrame:
     for i, j in itertools.combinations(range(k), 2):
         d = y[:, i] - y[:, j]
         sd = d.std(ddof=1)
-        res = stats.ttest_rel(y[:, i], y[:, j])
+        with warnings.catch_warnings():  # near-identical columns: scipy warns, the result stands
+            warnings.simplefilter("ignore", RuntimeWarning)
+            res = stats.ttest_rel(y[:, i], y[:, j])
         ci = res.confidence_interval(1 - alpha)
         rows.append(dict(
             level_a=str(table.columns[i]), level_b=str(table.columns[j]),

@@ -13,6 +13,7 @@ from pathlib import Path
 import pandas as pd
 
 from analysis import apa
+from analysis.aggregate import KNOWN
 from analysis.apa import number
 
 MAX_PROBLEMS = 20
@@ -166,7 +167,9 @@ def blocks(summary) -> list[tuple]:
         items.append(f"{c['included']} trials analysed, none timed out")
     items.append("each participant's value in a cell is the mean over its repetitions")
     items += _exclusion_lines(agg.measures)
-    items += [f"{m}: not analysed ({why})" for m, why in agg.skipped.items()]
+    absent = [KNOWN[m].label if m in KNOWN else m for m, why in agg.skipped.items()]
+    if absent:
+        items.append("not recorded in this study: " + ", ".join(absent))
     items += [f"{m}: not analysed - {why}" for m, why in summary.failures.items()]
     items += [f"note: {n}" for n in summary.notes]
     shown = summary.problems[:MAX_PROBLEMS]

@@ -115,6 +115,10 @@ def analyze(path: str | Path, opt: Options | None = None, measures: list[str] | 
     used, notes = design_factors(trials, declared)
     order = protocol_levels(data.sessions, used)
     order.update(levels or {})
+    unknown = [m for m in measures or [] if m not in trials.columns]
+    if unknown:
+        raise AnalysisError(f"--measures: {unknown} not in trials.csv; numeric columns are "
+                            f"{[c for c in trials.columns if pd.api.types.is_numeric_dtype(trials[c])]}")
     agg = aggregate(trials, used, resolve_measures(measures), order)
     results, failures = [], {}
     for md in agg.measures:

@@ -90,6 +90,8 @@ def test_too_few_participants_is_a_clear_error(tmp_path, capsys):
     assert "no such study folder" in capsys.readouterr().err
     assert main(["analyze", str(one), "--levels", "assistance"]) == 2
     assert "expected FACTOR=LEVEL" in capsys.readouterr().err
+    assert main(["analyze", str(one), "--measures", "duraton_s"]) == 2
+    assert "['duraton_s'] not in trials.csv" in capsys.readouterr().err
 
 
 def test_runs_on_sessions_written_by_the_protocol_engine(tmp_path):

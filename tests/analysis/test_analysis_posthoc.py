@@ -107,6 +107,12 @@ def test_simple_effects_are_one_way_anovas_within_each_level():
     m = d.groupby("assistance")["value"].mean()
     row = main[(main.level_a == "none") & (main.level_b == "c3")].iloc[0]
     np.testing.assert_allclose(row["diff"], m["none"] - m["c3"], rtol=1e-10)
+    # ... and its error term is the assistance x participant MS of the two-way ANOVA:
+    # q = |diff| / sqrt(MS_AxS / (n b)), df = (a-1)(n-1)
+    a_row = res.anova[res.anova.effect == "assistance"].iloc[0]
+    np.testing.assert_allclose(row["value"], abs(row["diff"]) / np.sqrt(a_row.ms_error / (10 * 2)),
+                               rtol=1e-10)
+    assert row["df"] == a_row.df2 == 18
     # 2-level task has no main-effect family; Holm line present for every family
     assert "task" not in set(res.posthoc["family"])
     assert set(res.posthoc["method"]) == {"tukey_pooled", "paired_t_holm"}

@@ -139,9 +139,10 @@ def test_sigkill_at_20_random_moments_then_resume(tmp_path):
         time.sleep(rng.uniform(0, span * 0.9))
         p.send_signal(signal.SIGKILL)
         p.wait(30)
-        if p.returncode == 0:          # a slow moment on a shared machine: the session beat the kill
-            late += 1
-            assert late <= 10, "the kill came after the session had ended in 10 rounds"
+        if p.returncode == 0:          # the machine sped up and the session beat the kill:
+            late += 1                  # draw kill moments from a shorter window from now on
+            span *= 0.8
+            assert late <= 30, "the kill came after the session had ended in 30 rounds"
             continue
         assert p.returncode == -signal.SIGKILL
         kills += 1

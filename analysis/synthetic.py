@@ -148,3 +148,32 @@ def _trial_values(mu, offset, spec, rng, ask):
         out.update({k: round(v, 1) for k, v in zip(TLX, tlx)})
         out["tlx_raw"] = round(float(np.mean(tlx)), 2)
     return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """python -m analysis.synthetic --out data --participants 9: a study to try `analyze` on."""
+    import argparse
+    p = argparse.ArgumentParser(prog="python -m analysis.synthetic", description=main.__doc__)
+    p.add_argument("--out", required=True, help="data folder; the study goes to OUT/<study>")
+    p.add_argument("--study", default="synthetic")
+    p.add_argument("--participants", type=int, default=12)
+    p.add_argument("--repetitions", type=int, default=3)
+    p.add_argument("--aborted", type=int, default=0, help="aborted attempts per participant")
+    p.add_argument("--drop", nargs="*", default=[], metavar="PID:FACTOR=LEVEL,...",
+                   help="cells a participant never did, e.g. P03:assistance=c1,task=line")
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    drop: dict[str, list[dict[str, str]]] = {}
+    for item in a.drop:
+        pid, _, cell = item.partition(":")
+        drop.setdefault(pid, []).append(dict(kv.split("=", 1) for kv in cell.split(",") if "=" in kv))
+    path = write_study(a.out, SyntheticStudy(study=a.study, participants=a.participants,
+                                             repetitions=a.repetitions,
+                                             aborted_per_participant=a.aborted, drop_cells=drop,
+                                             seed=a.seed))
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -377,7 +377,11 @@ def read_study(path: str | Path) -> StudyData:
         likert = [q.get("id") for q in (meta.get("protocol", {}).get("questionnaire", {}).get("likert") or [])]
         expected = trial_columns(f, likert or ("intelligence",))
         rows = _read_trials(store.trials, expected, problems)
-        dirs[(meta.get("participant"), meta.get("session"))] = sdir
+        key = (meta.get("participant"), meta.get("session"))
+        if key in dirs:
+            problems.append(f"{sdir}: participant {key[0]!r} session {key[1]!r} also in {dirs[key]}; "
+                            "read one study directory at a time")
+        dirs[key] = sdir
         for r in rows:
             if r.get("participant") != meta.get("participant") or r.get("session") != meta.get("session"):
                 problems.append(f"{store.trials}: row of trial {r.get('trial_index')} names participant "

@@ -364,3 +364,55 @@ def test_runner_failure_in_trial_is_recorded_and_resumable(tmp_path):
     assert [(x["trial_index"], x["status"]) for x in r] == [("0", "completed"), ("1", "aborted"),
                                                            ("1", "completed"), ("2", "completed")]
     assert any(json.loads(line)["type"] == "error" for line in (path / "events.jsonl").read_text().splitlines())
+
+
+# ---------------------------------------------------------------- fuzz
+from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+
+ACTIONS = st.sampled_from(["consent", "decline", "proceed", "force", "start", "tick", "bad_tick", "finish",
+                           "timeout", "bad_finish", "answers", "bad_answers", "pause", "unpause", "abort",
+                           "skip", "end", "log"])
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(actions=st.lists(ACTIONS, min_size=1, max_size=30))
+def test_any_sequence_of_actions_keeps_the_data_consistent(protocol, tmp_path_factory, actions):
+    """Drivers (and browsers behind them) may send anything in any order: the machine
+    refuses what does not fit with SessionError and the files stay consistent."""
+    from study.storage import read_study
+    data = tmp_path_factory.mktemp("fuzz")
+    s = Session.create(protocol, "P01", data, participant_index=0)
+    do = {
+        "consent": lambda: s.consent(True), "decline": lambda: s.consent(False),
+        "proceed": lambda: s.proceed(), "force": lambda: s.proceed(force=True),
+        "start": lambda: s.start_trial(), "tick": lambda: s.tick(TICK), "bad_tick": lambda: s.tick("x"),
+        "finish": lambda: s.finish_trial(SUMMARY), "timeout": lambda: s.finish_trial({**SUMMARY, "status": "timeout"}),
+        "bad_finish": lambda: s.finish_trial({"duration_s": "long"}),
+        "answers": lambda: s.submit_answers(ANSWERS), "bad_answers": lambda: s.submit_answers({"rating_x": 1}),
+        "pause": lambda: s.pause("fuzz"), "unpause": lambda: s.unpause(),
+        "abort": lambda: s.abort_trial("fuzz"), "skip": lambda: s.abort_trial("fuzz", redo=False),
+        "end": lambda: s.end_session("fuzz"), "log": lambda: s.log("note", text="x"),
+    }
+    for a in actions:
+        state = s.state
+        try:
+            do[a]()
+        except SessionError:
+            assert s.state == state            # a refused action changes nothing
+    ev = events(s)
+    for x, y in zip(ev, ev[1:]):
+        assert y["from"] is None or y["from"] == x["to"]
+    assert ev[-1]["to"] == s.state.value
+    r = rows(s)
+    finished = [x["trial_index"] for x in r if x["status"] != "aborted"]
+    assert len(finished) == len(set(finished))
+    assert all(x["attempt"] == str(1 + sum(1 for y in r[:i] if y["trial_index"] == x["trial_index"]))
+               for i, x in enumerate(r))
+    s.close()
+    assert read_study(data).problems == []
+    if s.meta["status"] == "in_progress":      # whatever happened, the session can be resumed
+        again = Session.resume(s.path)
+        assert again.cursor >= s.cursor - (1 if s.state != State.DONE else 0)
+        assert {t.trial_index for t in again.schedule[: again.cursor]} <= set(int(i) for i in finished) | set(
+            again.meta["skipped"])
+        again.close()

@@ -24,6 +24,7 @@ FALLBACK_TASKS = ("line", "arc", "semicircle", "line_to_line", "line_to_sine",
                   "practice", "board_wipe", "door_arc")
 SCHEMES = ("williams", "full", "random", "fixed")
 OVERLAYS = ("trail", "projection", "inferred_constraint", "confidence", "deviation", "timer")
+Overlay = Literal["trail", "projection", "inferred_constraint", "confidence", "deviation", "timer"]
 # trials.csv columns a factor may not be named after ("task" is allowed: see below)
 RESERVED_COLUMNS = ("participant", "session", "trial_index", "block", "condition", "repetition",
                     "position", "attempt", "status", "duration_s", "mean_deviation_m",
@@ -114,6 +115,7 @@ class Level(_Strict):
     task: str | None = None
     assistance: Assistance | None = None
     degradation: Degradation | None = None
+    overlays: list[Overlay] | None = None      # added to display.overlays for this level
     instructions: str | None = None
 
 
@@ -142,8 +144,7 @@ class Control(_Strict):
 
 
 class Display(_Strict):
-    overlays: list[Literal["trail", "projection", "inferred_constraint", "confidence",
-                           "deviation", "timer"]] = []
+    overlays: list[Overlay] = []
 
 
 class Timing(_Strict):
@@ -220,6 +221,7 @@ class Condition:
     assistance: dict[str, Any]
     degradation: dict[str, Any]
     instructions: str = ""
+    overlays: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -463,6 +465,7 @@ def _check_and_expand(m: ProtocolModel, errors: list, warnings: list) -> list[Co
         degr = {**DEGRADATION_OFF, **m.degradation.model_dump(exclude_none=True)}
         set_by: dict[str, str] = {}
         texts = []
+        overlays = list(m.display.overlays)
         for f, lv in levels.items():
             level = m.levels.get(f, {}).get(lv, Level())
             setter = (lv, "design.factors.task") if f == "task" else None
@@ -485,6 +488,7 @@ def _check_and_expand(m: ProtocolModel, errors: list, warnings: list) -> list[Co
                     target[k] = v
             if level.instructions:
                 texts.append(level.instructions)
+            overlays += [o for o in (level.overlays or []) if o not in overlays]
         over = m.conditions.get(cid)
         if over is not None:
             if over.task is not None:
@@ -495,6 +499,7 @@ def _check_and_expand(m: ProtocolModel, errors: list, warnings: list) -> list[Co
                 degr.update(over.degradation.model_dump(exclude_none=True))
             if over.instructions:
                 texts.append(over.instructions)
+            overlays += [o for o in (over.overlays or []) if o not in overlays]
         if task is None:
             errors.append(("design.task", f"condition {cid!r} has no task; expected a factor named 'task', "
                            "design.task, or a 'task' key in a level"))
@@ -502,7 +507,7 @@ def _check_and_expand(m: ProtocolModel, errors: list, warnings: list) -> list[Co
         if degr["quantize_levels"] == 1:
             errors.append((f"conditions.{cid}.degradation.quantize_levels",
                            "1 level would freeze the stick; expected 0 (off) or at least 2"))
-        out.append(Condition(cid, levels, task, assist, degr, "\n".join(texts)))
+        out.append(Condition(cid, levels, task, assist, degr, "\n".join(texts), tuple(overlays)))
     main_tasks = {c.task for c in out}
     if m.training.trials and m.training.task in main_tasks:
         warnings.append(f"training.task {m.training.task!r} is also a main task: practice will teach that path")

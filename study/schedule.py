@@ -170,7 +170,7 @@ def build_schedule(protocol: Protocol, participant: int) -> list[TrialSpec]:
             trial_index=len(specs), block="main", condition=cid, factors=dict(cond.factors), task=cond.task,
             repetition=rep, position=pos, assistance=dict(cond.assistance), degradation=dict(cond.degradation),
             time_limit_s=protocol.time_limit(cond.task), questionnaire=questionnaire_items(protocol) if asked else [],
-            break_after=brk, block_index=b, instructions=text, control=control, overlays=overlays))
+            break_after=brk, block_index=b, instructions=text, control=control, overlays=list(cond.overlays)))
     return specs
 
 

@@ -25,6 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trials", type=int, metavar="INDEX", default=None,
                         help="also list every trial of the participant with this index")
     parser.add_argument("--json", metavar="FILE", help="write orders and balance counts as JSON")
+    parser.add_argument("--csv", metavar="FILE", help="write every trial of every listed participant as CSV "
+                        "(a run sheet)")
 
 
 def _console() -> Console:
@@ -64,6 +66,24 @@ def verdict(name: str, b: Balance) -> str:
              f"each ordered pair {off.min()}x" if b.carryover_balanced
              else f"NOT balanced (pair counts {off.min()}-{off.max()})")
     return f"{name}: positions {p_txt}; carry-over {c_txt}"
+
+
+def write_run_sheet(protocol, people: list[int], path: Path) -> None:
+    import csv
+    cols = ["participant_index", "trial_index", "block", "block_index", "condition", *protocol.factors,
+            "task", "repetition", "position", "time_limit_s", "questionnaire", "break_after"]
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(dict.fromkeys(cols))          # dict: a factor named task appears once
+        for p in people:
+            for s in build_schedule(protocol, p):
+                row = {"participant_index": p, "trial_index": s.trial_index, "block": s.block,
+                       "block_index": s.block_index, "condition": s.condition,
+                       **{k: v or "" for k, v in s.factors.items()}, "task": s.task,
+                       "repetition": s.repetition, "position": s.position, "time_limit_s": s.time_limit_s,
+                       "questionnaire": " ".join(q["id"] for q in s.questionnaire),
+                       "break_after": "true" if s.break_after else "false"}
+                w.writerow([row[c] for c in dict.fromkeys(cols)])
 
 
 def run(args: argparse.Namespace) -> int:
@@ -124,6 +144,8 @@ def run(args: argparse.Namespace) -> int:
                        f"{s.time_limit_s:g}", ",".join(q["id"] for q in s.questionnaire) or "-",
                        "yes" if s.break_after else "")
         out.print(tt)
+    if args.csv:
+        write_run_sheet(protocol, people, Path(args.csv))
     if args.json:
         doc = {"study": protocol.name, "protocol": str(args.protocol), "participants": people,
                "orders": {str(p): orders[p] for p in people},

@@ -257,6 +257,12 @@ class Session:
                 "main_done": sum(1 for t in self.schedule[: self.cursor] if t.block == "main"),
                 "main_total": len(main)}
 
+    def break_left_s(self) -> float:
+        """Seconds until a break may be left (breaks.min_s); 0 outside breaks."""
+        if self.state != State.BREAK and self.paused_from != State.BREAK:
+            return 0.0
+        return max(0.0, self.protocol.model.breaks.min_s - (self.clock() - self._break_since))
+
     @property
     def pending_summary(self) -> dict[str, Any] | None:
         """The summary of the trial whose questionnaire is open (None otherwise)."""
@@ -299,7 +305,7 @@ class Session:
             elif self.state == State.TRIAL_INSTRUCTIONS:
                 self._event("proceed", self.state, State.READY)
             else:  # break
-                left = self.protocol.model.breaks.min_s - (self.clock() - self._break_since)
+                left = self.break_left_s()
                 if left > 0 and not force:
                     raise SessionError(f"proceed: the break lasts {left:.0f} s more (breaks.min_s)")
                 self._event("break_ended", self.state, State.TRIAL_INSTRUCTIONS)

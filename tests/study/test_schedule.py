@@ -204,3 +204,24 @@ def test_schedule_cli_bad_protocol_exits_2(capsys):
     bad = Path(__file__).parent / "broken_protocols" / "unknown_task.toml"
     assert cli(["schedule", str(bad)]) == 2
     assert "unknown task 'circle'" in capsys.readouterr().err
+
+
+def test_schedule_cli_run_sheet(tmp_path, capsys):
+    import csv
+    sheet = tmp_path / "sheet.csv"
+    p = load_protocol(ROOT / "protocols/study1_single_constraint.toml")
+    assert cli(["schedule", str(ROOT / "protocols/study1_single_constraint.toml"), "-n", "3",
+                "--csv", str(sheet)]) == 0
+    rows = list(csv.DictReader(open(sheet, newline="")))
+    assert len(rows) == 3 * len(build_schedule(p, 0))
+    mine = [r for r in rows if r["participant_index"] == "2"]
+    assert [r["condition"] for r in mine] == [s.condition for s in build_schedule(p, 2)]
+    assert list(rows[0])[:7] == ["participant_index", "trial_index", "block", "block_index", "condition",
+                                 "assistance", "task"]
+
+
+def test_overlays_can_be_a_factor():
+    p = proto('feedback = ["plain", "shown"], task = ["line"]',
+              extra='[display]\noverlays = ["timer"]\n[levels.feedback.shown]\noverlays = ["confidence"]')
+    by = {s.condition: s.overlays for s in build_schedule(p, 0)}
+    assert by == {"practice": ["timer"], "plain-line": ["timer"], "shown-line": ["timer", "confidence"]}

@@ -88,7 +88,10 @@ def test_full_walk_through(protocol, tmp_path):
     assert s.state == State.BREAK      # every = 1: a break after each main trial but the last
     with pytest.raises(SessionError, match="break lasts"):
         s.proceed()
-    clock.t += 11
+    clock.t += 4
+    assert s.break_left_s() == pytest.approx(6.0)
+    clock.t += 7
+    assert s.break_left_s() == 0.0
     s.proceed()
     run_trial(s)
     s.submit_answers(ANSWERS)

@@ -187,9 +187,16 @@ def descriptives(md: MeasureData) -> pd.DataFrame:
         "trials": g["n_trials"].sum(),
     })
     out["se"] = out["sd"] / np.sqrt(out["n"])
+    # Cousineau (2005) within-subject SE with Morey's (2008) correction sqrt(K / (K - 1)):
+    # remove each participant's overall level, keep the cell pattern.
+    cm = md.cell_means
+    k = len(md.design.cells)
+    norm = cm["value"] - cm.groupby("participant")["value"].transform("mean") + cm["value"].mean()
+    gn = norm.groupby([cm[f] for f in factors], observed=True)
+    out["se_within"] = gn.std(ddof=1) / np.sqrt(gn.count()) * np.sqrt(k / (k - 1))
     order = pd.MultiIndex.from_tuples(md.design.cells, names=factors) if len(factors) > 1 \
         else pd.Index([c[0] for c in md.design.cells], name=factors[0])
     out = out.reindex(order).reset_index()
     out.insert(0, "measure", md.measure.column)
     out["unit"] = md.measure.unit
-    return out[["measure", *factors, "mean", "sd", "se", "n", "trials", "unit"]]
+    return out[["measure", *factors, "mean", "sd", "se", "se_within", "n", "trials", "unit"]]

@@ -36,6 +36,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="level order for tables and figures (default: the protocol's)")
     parser.add_argument("--min-participants", type=int, default=2,
                         help="fewest complete participants a measure needs (default 2)")
+    parser.add_argument("--exclude", nargs="+", metavar="PID", default=[],
+                        help="participants to leave out (named in the report)")
+    parser.add_argument("--exclude-simulated", action="store_true",
+                        help="leave out sessions marked simulated (a mixed pilot + real folder)")
+    parser.add_argument("--error-bars", choices=("se", "within"), default="se",
+                        help="figure error bars: 'se' = +-1 SE between participants (default, as "
+                             "the paper); 'within' = Cousineau-Morey within-subject SE")
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
 
 
@@ -48,10 +55,12 @@ def run(args: argparse.Namespace) -> int:
         return 2
     out = Path(args.out) if args.out else Path("reports") / Path(args.study).resolve().name
     opt = Options(correction=args.correction, posthoc_error=args.posthoc_error, alpha=args.alpha,
-                  simple_factor=args.simple_effects, min_participants=args.min_participants)
+                  simple_factor=args.simple_effects, min_participants=args.min_participants,
+                  error_bars=args.error_bars)
     try:
         summary = analyze(args.study, opt, measures=args.measures,
-                          levels=parse_levels(args.levels), factors=args.factors)
+                          levels=parse_levels(args.levels), factors=args.factors,
+                          exclude=args.exclude, drop_simulated=args.exclude_simulated)
         write_outputs(summary, out, figures=not args.no_figures)
     except AnalysisError as exc:
         print(f"analyze: {exc}", file=sys.stderr)

@@ -49,8 +49,10 @@ def _brackets(res: MeasureResult, family: str, method: str, alpha: float):
 
 
 def bar_figure(res: MeasureResult, method: str, alpha: float = 0.05,
-               labels: dict[str, dict[str, str]] | None = None):
-    """labels: factor -> level -> display label (the protocol's), for the legend."""
+               labels: dict[str, dict[str, str]] | None = None, error_bars: str = "se"):
+    """labels: factor -> level -> display label (the protocol's), for the legend;
+    error_bars: "se" (between participants) or "within" (descriptives' se_within)."""
+    se_col = {"se": "se", "within": "se_within"}[error_bars]
     bar, levels, groups = _groups(res)
     names = (labels or {}).get(bar, {})
     scale = res.data.measure.plot_scale
@@ -67,7 +69,7 @@ def bar_figure(res: MeasureResult, method: str, alpha: float = 0.05,
     for g, (label, family, rows) in enumerate(groups):
         xs = g + (np.arange(n_bars) - (n_bars - 1) / 2) * width
         means = np.array([rows[str(lv)]["mean"] for lv in levels], dtype=float) * scale
-        ses = np.array([rows[str(lv)]["se"] for lv in levels], dtype=float) * scale
+        ses = np.array([rows[str(lv)][se_col] for lv in levels], dtype=float) * scale
         for i, lv in enumerate(levels):
             ax.bar(xs[i], means[i], width * 0.92, yerr=ses[i], capsize=3,
                    color=PALETTE[i % len(PALETTE)], label=names.get(str(lv), str(lv)) if g == 0 else None,

@@ -118,7 +118,7 @@ def _pair_sentences(ph: pd.DataFrame, method: str, alpha: float, unit: str) -> l
 
 def _descriptive_table(desc: pd.DataFrame, factors) -> pd.DataFrame:
     out = desc[list(factors)].astype(str).copy()
-    for col, name in (("mean", "M"), ("sd", "SD"), ("se", "SE")):
+    for col, name in (("mean", "M"), ("sd", "SD"), ("se", "SE"), ("se_within", "SE within")):
         out[name] = [number(x) for x in desc[col]]
     out["n"] = desc["n"].astype(int)
     out["trials"] = desc["trials"].astype(int)
@@ -146,7 +146,9 @@ def blocks(summary) -> list[tuple]:
     sim = {"all": "all sessions are simulated", "none": "no session is simulated",
            "some": "some sessions are simulated"}[summary.simulated]
     b.append(("p", f"Data: {summary.path} - {summary.sessions} session(s), "
-                   f"{len(summary.participants)} participant(s); {sim}. Design: "
+                   f"{len(summary.participants)} participant(s) ("
+                   + ", ".join(f"{v} {k}" for k, v in sorted(summary.session_status.items()))
+                   + f"); {sim}. Design: "
               + " x ".join(f"{f} ({', '.join(lv)})" for f, lv in zip(agg.design.factors,
                                                                      agg.design.levels))
               + f", all within-subject. Generated {dt.datetime.now().isoformat(timespec='seconds')}."))
@@ -185,8 +187,10 @@ def blocks(summary) -> list[tuple]:
         n = len(res.data.participants)
         b.append(("p", f"n = {n} participants with every cell."))
         if m.column in summary.figures:
-            b.append(("img", m.column, f"{m.label}: mean per condition, error bars +-1 SE "
-                      f"(between participants); brackets: Tukey HSD ({opt.posthoc_error} error) "
+            bars = ("+-1 SE (between participants)" if opt.error_bars == "se" else
+                    "+-1 within-subject SE (Cousineau-Morey)")
+            b.append(("img", m.column, f"{m.label}: mean per condition, error bars {bars}; "
+                      f"brackets: Tukey HSD ({opt.posthoc_error} error) "
                       f"p < {opt.alpha:g} (* < .05, ** < .01, *** < .001)."))
         b.append(("ul", [f"{_effect_words(r.effect).capitalize()}: {apa.effect_sentence(r)}."
                          for _, r in res.anova.iterrows()]))

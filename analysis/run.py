@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import platform
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -30,6 +31,7 @@ class Summary:
     notes: list[str]
     versions: dict[str, str]
     labels: dict[str, dict[str, str]] = field(default_factory=dict)  # factor -> level -> label
+    session_status: dict[str, int] = field(default_factory=dict)    # completed: 11, withdrawn: 1
     figures: dict[str, dict] = field(default_factory=dict)   # measure -> {"png": bytes, "stem": str}
     timings: dict[str, float] = field(default_factory=dict)
 
@@ -101,8 +103,13 @@ def load(path: str | Path):
 
 
 def analyze(path: str | Path, opt: Options | None = None, measures: list[str] | None = None,
-            levels: dict[str, list[str]] | None = None, factors: list[str] | None = None) -> Summary:
-    """Statistics for every measure present; raises AnalysisError when nothing can be analysed."""
+            levels: dict[str, list[str]] | None = None, factors: list[str] | None = None,
+            exclude: list[str] | None = None, drop_simulated: bool = False) -> Summary:
+    """Statistics for every measure present; raises AnalysisError when nothing can be analysed.
+
+    exclude: participant IDs the analyst leaves out (named in the report);
+    drop_simulated: leave out sessions marked simulated.
+    """
     opt = opt or Options()
     t0 = time.perf_counter()
     data = load(path)
@@ -111,8 +118,10 @@ def analyze(path: str | Path, opt: Options | None = None, measures: list[str] | 
     if trials is None or len(trials) == 0:
         raise AnalysisError(f"{path}: no trials recorded" +
                             (f" (reader problems: {'; '.join(data.problems)})" if data.problems else ""))
+    trials, notes = _analyst_exclusions(trials, exclude, drop_simulated)
     declared = list(factors or data.factors)
-    used, notes = design_factors(trials, declared)
+    used, factor_notes = design_factors(trials, declared)
+    notes += factor_notes
     order = protocol_levels(data.sessions, used)
     order.update(levels or {})
     unknown = [m for m in measures or [] if m not in trials.columns]
@@ -138,10 +147,32 @@ def analyze(path: str | Path, opt: Options | None = None, measures: list[str] | 
         protocol_hashes=sorted({str(s.get("protocol_sha256", "")) for s in data.sessions}),
         options=opt, aggregation=agg, results=results, failures=failures,
         problems=list(data.problems), notes=notes, versions=versions(),
-        labels=level_labels(data.sessions))
+        labels=level_labels(data.sessions),
+        session_status=dict(Counter(str(s.get("status", "unknown")) for s in data.sessions)))
     summary.timings["read_s"] = t_read - t0
     summary.timings["statistics_s"] = time.perf_counter() - t_read
     return summary
+
+
+def _analyst_exclusions(trials: pd.DataFrame, exclude, drop_simulated):
+    notes = []
+    ids = trials["participant"].astype(str)
+    if exclude:
+        unknown = sorted(set(exclude) - set(ids))
+        if unknown:
+            raise AnalysisError(f"--exclude: {unknown} not in this study (participants: "
+                                f"{sorted(set(ids))})")
+        trials = trials[~ids.isin(exclude)]
+        notes.append(f"excluded by the analyst: {', '.join(sorted(exclude))}")
+    if drop_simulated and "simulated" in trials:
+        sim = trials["simulated"].astype(str).str.lower().isin(["true", "1"])
+        if sim.any():
+            notes.append(f"simulated sessions left out: "
+                         f"{', '.join(sorted(trials.loc[sim, 'participant'].astype(str).unique()))}")
+        trials = trials[~sim]
+    if trials.empty:
+        raise AnalysisError("no trials left after the exclusions asked for")
+    return trials, notes
 
 
 def tables(summary: Summary) -> dict[str, pd.DataFrame]:
@@ -174,7 +205,8 @@ def write_outputs(summary: Summary, out: str | Path, figures: bool = True) -> li
         method = f"tukey_{summary.options.posthoc_error}"
         for res in summary.results:
             stem = f"fig_{res.data.measure.column}"
-            fig = bar_figure(res, method, summary.options.alpha, summary.labels)
+            fig = bar_figure(res, method, summary.options.alpha, summary.labels,
+                             summary.options.error_bars)
             summary.figures[res.data.measure.column] = {**save(fig, out / "figures", stem),
                                                         "stem": stem}
             written += [out / "figures" / f"{stem}.png", out / "figures" / f"{stem}.svg"]

@@ -18,6 +18,7 @@ class Options:
     alpha: float = 0.05
     simple_factor: str | None = None  # factor compared within each level of the others
     min_participants: int = 2
+    error_bars: str = "se"            # "se" (between participants) or "within" (Cousineau-Morey)
 
 
 @dataclass

@@ -102,3 +102,19 @@ def test_bad_tables_give_clear_errors():
         aggregate(broken, ["assistance", "task"])
     with pytest.raises(AnalysisError, match="declares no within-subject factors"):
         design_factors(t, [])
+
+
+def test_within_subject_se_is_cousineau_morey():
+    agg = aggregate(_trials(), ["assistance", "task"], [Measure("duration_s", "t")])
+    md = agg.measures[0]
+    cm = md.cell_means.copy()
+    # by hand: centre each participant on the grand mean, SE per cell, times sqrt(K/(K-1))
+    grand = cm["value"].mean()
+    cm["norm"] = [v - cm.loc[cm.participant == p, "value"].mean() + grand
+                  for p, v in zip(cm.participant, cm["value"])]
+    d = descriptives(md)
+    for _, row in d.iterrows():
+        cell = cm[(cm.assistance == row.assistance) & (cm.task == row.task)]["norm"]
+        assert row.se_within == pytest.approx(cell.std(ddof=1) / np.sqrt(2) * np.sqrt(4 / 3))
+    # P02 is 10 s slower everywhere: between-participant SE is large, within-subject SE not
+    assert (d["se_within"] < d["se"]).all()

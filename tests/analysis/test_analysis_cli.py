@@ -130,3 +130,18 @@ def test_damaged_files_are_reported_and_the_rest_analysed(tmp_path):
     assert set(anova["n"]) == {3}
     desc = pd.read_csv(out / "descriptives.csv")
     assert desc["trials"].sum() == 3 * 6 * 3 - 1
+
+
+def test_analyst_exclusions_and_within_error_bars(study, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["analyze", str(study), "--out", str(out), "--exclude", "P01", "P02",
+                 "--measures", "duration_s", "--error-bars", "within"]) == 0
+    anova = pd.read_csv(out / "anova.csv")
+    assert set(anova["n"]) == {6}                      # 9 - P04 (missing cell) - P01 - P02
+    md = (out / "report.md").read_text()
+    assert "excluded by the analyst: P01, P02" in md and "Cousineau-Morey" in md
+    assert "9 completed" in md
+    assert main(["analyze", str(study), "--out", str(out), "--exclude", "P99"]) == 2
+    assert "['P99'] not in this study" in capsys.readouterr().err
+    assert main(["analyze", str(study), "--out", str(out), "--exclude-simulated"]) == 2
+    assert "no trials left" in capsys.readouterr().err

@@ -8,7 +8,7 @@ from statsmodels.stats.multitest import multipletests
 
 from analysis import posthoc
 from analysis.aggregate import Measure, MeasureData
-from analysis.rm_anova import Design, rm_anova, wide_table
+from analysis.rm_anova import rm_anova, wide_table
 from analysis.stats import Options, analyse
 from analysis_data import design_of, long_data
 

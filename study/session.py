@@ -168,6 +168,7 @@ class Session:
         likert = [q.id for q in protocol.model.questionnaire.likert]
         store = SessionStore.create(data_dir, protocol.name, participant, session,
                                     trial_columns(protocol.factors, likert))
+        store.lock()
         t = now_iso()
         meta = {"study": protocol.name, "participant": participant, "session": session,
                 "participant_index": participant_index, "protocol": protocol.raw,

@@ -204,7 +204,6 @@ class SessionStore:
         root.mkdir(parents=True, exist_ok=True)
         (root / "timeseries").mkdir(exist_ok=True)
         store = cls(root)
-        store.lock()
         if not store.trials.exists():
             _append(store.trials, _csv_line(columns), sync=True)
         return store

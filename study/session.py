@@ -24,8 +24,8 @@ import numpy as np
 
 from study.protocol import Protocol, load_protocol, protocol_from_dict
 from study.schedule import TrialSpec, build_schedule
-from study.storage import (SessionStore, StorageError, TLX_COLUMNS, now_iso, timeseries_name,
-                           trial_columns, validate_id)
+from study.storage import (SessionExists, SessionStore, StorageError, TLX_COLUMNS, now_iso,
+                           timeseries_name, trial_columns, validate_id)
 
 
 class SessionError(ValueError):
@@ -169,6 +169,10 @@ class Session:
         store = SessionStore.create(data_dir, protocol.name, participant, session,
                                     trial_columns(protocol.factors, likert))
         store.lock()
+        if store.session_json.exists():    # another process created it since the check above
+            store.unlock()
+            raise SessionExists(f"participant {participant!r} already has a session in {store.root}; "
+                                f"resume it with --resume {store.root}")
         t = now_iso()
         meta = {"study": protocol.name, "participant": participant, "session": session,
                 "participant_index": participant_index, "protocol": protocol.raw,

@@ -65,7 +65,7 @@ def bar_figure(res: MeasureResult, method: str, alpha: float = 0.05,
     fig_w = left + plot_w + legend_w + right
     fig = plt.figure(figsize=(fig_w, 3.4))
     ax = fig.add_axes((left / fig_w, 0.6 / 3.4, plot_w / fig_w, 2.45 / 3.4))
-    top = 0.0
+    top, bottom = 0.0, 0.0
     for g, (label, family, rows) in enumerate(groups):
         xs = g + (np.arange(n_bars) - (n_bars - 1) / 2) * width
         means = np.array([rows[str(lv)]["mean"] for lv in levels], dtype=float) * scale
@@ -76,6 +76,7 @@ def bar_figure(res: MeasureResult, method: str, alpha: float = 0.05,
                    error_kw={"elinewidth": 1})
         heights = means + np.nan_to_num(ses)
         top = max(top, float(np.nanmax(heights)))
+        bottom = min(bottom, float(np.nanmin(means - np.nan_to_num(ses))))
         pos = {str(lv): i for i, lv in enumerate(levels)}
         span = max(float(np.nanmax(np.abs(heights))), 1e-12)
         level_y = float(np.nanmax(heights)) + 0.06 * span
@@ -87,12 +88,14 @@ def bar_figure(res: MeasureResult, method: str, alpha: float = 0.05,
             ax.text((x0 + x1) / 2, level_y + h, stars(p), ha="center", va="bottom", fontsize=9)
             level_y += 0.12 * span
         top = max(top, level_y)
-    ax.set_xticks(range(len(groups)), [g[0] for g in groups])
     others = [f for f in res.data.design.factors if f != bar]
     if others:
+        ax.set_xticks(range(len(groups)), [g[0] for g in groups])
         ax.set_xlabel(" x ".join(others))
+    else:
+        ax.set_xticks([])
     ax.set_ylabel(res.data.measure.plot_label)
-    ax.set_ylim(0, top * 1.08 if top > 0 else 1)
+    ax.set_ylim(bottom * 1.08, top * 1.08 if top > 0 else 1)
     ax.spines[["top", "right"]].set_visible(False)
     ax.legend(title=bar, frameon=False, fontsize=8, title_fontsize=8,
               loc="upper left", bbox_to_anchor=(1.0, 1.0))

@@ -239,3 +239,32 @@ def test_runner_rejects_bad_settings(robot):
         TrialRunner(robot, get_task("line"), None, v_max=0)
     with pytest.raises(ValueError, match="control_hz"):
         TrialRunner(robot, get_task("line"), None, control_hz=float("nan"))
+
+
+# -- the headless one-trial command ---------------------------------------------
+def test_simulate_trial_command_writes_readable_ticks_and_refuses_to_overwrite(tmp_path, capsys):
+    import argparse
+
+    from app import simulate_trial
+    from study.storage import read_ticks
+
+    p = argparse.ArgumentParser()
+    simulate_trial.add_arguments(p)
+    out = tmp_path / "trial.csv"
+    args = p.parse_args(["--task", "line", "--assist", "none", "--seed", "2", "--out", str(out), "--json"])
+    assert simulate_trial.run(args) == 0
+    import json
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["status"] == "completed" and summary["goal_reached"] is True
+    ticks, problems = read_ticks(out)
+    assert problems == [] and len(ticks) == summary["ticks"]
+    dev = np.asarray(ticks["deviation_m"], float)
+    assert dev.mean() == pytest.approx(summary["mean_deviation_m"], rel=1e-9)
+    # same seed -> same trial
+    args2 = p.parse_args(["--task", "line", "--seed", "2", "--out", str(out), "--force", "--json"])
+    assert simulate_trial.run(args2) == 0
+    assert json.loads(capsys.readouterr().out)["mean_deviation_m"] == summary["mean_deviation_m"]
+    assert simulate_trial.run(p.parse_args(["--task", "line", "--out", str(out)])) == 2
+    assert "exists" in capsys.readouterr().err
+    assert simulate_trial.run(p.parse_args(["--task", "line", "--assist-param", "window"])) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err

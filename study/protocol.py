@@ -97,6 +97,13 @@ class Assistance(_Strict):
     normal_only: bool | None = None
     spacing_m: NonNeg | None = None
     variant: Annotated[str, Field(min_length=1, max_length=64)] | None = None
+    max_components: Annotated[int, Field(ge=1, le=64)] | None = None
+    auto_smooth: Annotated[int, Field(ge=1, le=1000)] | None = None
+    route: Literal["auto", "exact", "gram", "explicit"] | None = None
+    normalize: bool | None = None
+    renorm_tol: Pos | None = None
+    min_scale: NonNeg | None = None
+    min_motion: NonNeg | None = None
 
 
 class Degradation(_Strict):

@@ -149,3 +149,15 @@ def test_participants_multiple_matches_williams_rule():
     three = parse_protocol(BASE.replace('assistance = ["none", "c1"], ', ''
                                         ).replace('"arc"]', '"arc", "semicircle"]'), "t.toml")
     assert participants_multiple(three.model) == 6  # 3 conditions: the pair of squares
+
+
+def test_assistance_schema_matches_assist_config():
+    """study validates assistance tables itself (study must not import assist); this
+    catches the two drifting apart."""
+    import dataclasses
+    import assist
+    from study.protocol import Assistance
+    assert {f.name for f in dataclasses.fields(assist.AssistConfig)} == set(Assistance.model_fields)
+    for path in PROTOCOLS:
+        for c in load_protocol(path).conditions:
+            assist.AssistConfig.from_dict(c.assistance)       # raises ValueError on a bad table

@@ -127,6 +127,9 @@
                     <!-- the cup: opening toward the gripper, bottom away from it -->
                     <geom name="cup_body" class="visual" type="cylinder" size="0.034 0.045" pos="0 0 0.1915" material="cup"/>
                     <geom name="cup_rim" class="visual" type="cylinder" size="0.036 0.004" pos="0 0 0.1505" material="cup_rim"/>
+                    <geom name="cup_handle" class="visual" type="capsule" size="0.006" fromto="0 0.050 0.170 0 0.050 0.212" material="cup"/>
+                    <geom name="cup_handle_top" class="visual" type="capsule" size="0.006" fromto="0 0.033 0.166 0 0.050 0.170" material="cup"/>
+                    <geom name="cup_handle_bottom" class="visual" type="capsule" size="0.006" fromto="0 0.033 0.216 0 0.050 0.212" material="cup"/>
                     <site name="ee" pos="0 0 0.2365" size="0.006" rgba="0.1 0.6 0.2 1"/>
                   </body>
                 </body>

@@ -12,10 +12,10 @@ def p_value(p: float) -> str:
         return "p = n/a"
     if p < 0.001:
         return "p < .001"
-    return f"p = {_no_zero(p, 3)}"
+    return f"p = {bounded(p, 3)}"
 
 
-def _no_zero(x: float, digits: int) -> str:
+def bounded(x: float, digits: int) -> str:
     s = f"{x:.{digits}f}"
     if s.startswith("0."):
         return s[1:]
@@ -31,11 +31,11 @@ def dof(x: float) -> str:
 def effect_sentence(row) -> str:
     """'F(2, 16) = 6.10, p = .011, partial eta^2 = .43, generalised eta^2 = .12' (+ correction)."""
     text = (f"F({dof(row['df1_rep'])}, {dof(row['df2_rep'])}) = {row['F']:.2f}, "
-            f"{p_value(row['p_rep'])}, partial eta^2 = {_no_zero(row['eta2_partial'], 2)}, "
-            f"generalised eta^2 = {_no_zero(row['eta2_generalized'], 2)}")
+            f"{p_value(row['p_rep'])}, partial eta^2 = {bounded(row['eta2_partial'], 2)}, "
+            f"generalised eta^2 = {bounded(row['eta2_generalized'], 2)}")
     if row["correction"] in CORRECTION_NAMES:
         eps = row["eps_gg"] if row["correction"] == "gg" else row["eps_hf"]
-        text += f" ({CORRECTION_NAMES[row['correction']]} corrected, epsilon = {_no_zero(eps, 2)})"
+        text += f" ({CORRECTION_NAMES[row['correction']]} corrected, epsilon = {bounded(eps, 2)})"
     return text
 
 
@@ -44,10 +44,10 @@ def sphericity_sentence(row) -> str:
         return "two levels: sphericity holds trivially"
     if not math.isfinite(row["mauchly_p"]):
         return (f"Mauchly's test not computable (n - 1 = {int(row['n']) - 1} < {int(row['df1'])} "
-                f"contrasts); GG epsilon = {_no_zero(row['eps_gg'], 2)}")
-    return (f"Mauchly's W = {_no_zero(row['mauchly_W'], 3)}, chi^2({dof(row['mauchly_df'])}) = "
+                f"contrasts); GG epsilon = {bounded(row['eps_gg'], 2)}")
+    return (f"Mauchly's W = {bounded(row['mauchly_W'], 3)}, chi^2({dof(row['mauchly_df'])}) = "
             f"{row['mauchly_chi2']:.2f}, {p_value(row['mauchly_p'])}; epsilon GG = "
-            f"{_no_zero(row['eps_gg'], 3)}, HF = {_no_zero(row['eps_hf'], 3)}")
+            f"{bounded(row['eps_gg'], 3)}, HF = {bounded(row['eps_hf'], 3)}")
 
 
 def stars(p: float) -> str:

@@ -198,6 +198,13 @@ def blocks(summary) -> list[tuple]:
         b.append(("table", _descriptive_table(res.descriptives, res.data.design.factors)))
         b.append(("h3", "ANOVA"))
         b.append(("table", _anova_table(res.anova)))
+        if res.normality:
+            nm = res.normality
+            b.append(("p", f"Residuals (participant x cell, participant and cell means removed, "
+                           f"N = {nm['n']}): Shapiro-Wilk W = {apa.bounded(nm['W'], 3)}, {apa.p_value(nm['p'])}"
+                           + (" - residuals depart from normality; read the paired-t/Holm line "
+                              "and consider a transform (e.g. log time)" if nm["p"] < opt.alpha
+                              else "") + "."))
         sph = res.anova[res.anova["df1"] > 1]
         if len(sph):
             b.append(("h3", "Sphericity"))

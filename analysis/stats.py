@@ -4,7 +4,9 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 
+import numpy as np
 import pandas as pd
+from scipy import stats
 
 from analysis import posthoc
 from analysis.aggregate import MeasureData, descriptives
@@ -28,6 +30,20 @@ class MeasureResult:
     posthoc: pd.DataFrame
     descriptives: pd.DataFrame
     simple_factor: str | None
+    normality: dict | None = None  # Shapiro-Wilk of the ANOVA residuals: {"W", "p", "n"}
+
+
+def residual_normality(wide: pd.DataFrame) -> dict | None:
+    """Shapiro-Wilk on participant x cell residuals (participant and cell means removed).
+
+    A rough check (the residuals are not independent), as reported by most RM-ANOVA
+    write-ups; None when there are too few values for the test."""
+    y = wide.to_numpy(dtype=float)
+    r = (y - y.mean(axis=1, keepdims=True) - y.mean(axis=0, keepdims=True) + y.mean()).ravel()
+    if r.size < 3 or np.ptp(r) == 0:
+        return None
+    res = stats.shapiro(r)
+    return {"W": float(res.statistic), "p": float(res.pvalue), "n": int(r.size)}
 
 
 def pick_simple_factor(design: Design, wanted: str | None) -> str | None:
@@ -107,4 +123,4 @@ def analyse(md: MeasureData, opt: Options) -> MeasureResult:
         ph_table.insert(0, "measure", md.measure.column)
         ph_table["significant"] = ph_table["p"] < opt.alpha
     anova.insert(0, "measure", md.measure.column)
-    return MeasureResult(md, anova, ph_table, descriptives(md), simple)
+    return MeasureResult(md, anova, ph_table, descriptives(md), simple, residual_normality(wide))

@@ -123,3 +123,15 @@ def test_tukey_rejects_bad_arguments():
         posthoc.tukey(_table({"a": ["x", "y", "z"]}), "mixed")
     with pytest.raises(ValueError, match="at least 2 participants"):
         posthoc.tukey(pd.DataFrame({"x": [1.0], "y": [2.0]}), "pooled")
+
+
+def test_residual_normality_is_shapiro_on_the_double_centred_table():
+    from analysis.stats import residual_normality
+    table = _table({"assistance": ["none", "c1", "c3"]}, n=10, seed=9)
+    y = table.to_numpy()
+    r = y - y.mean(axis=1, keepdims=True) - y.mean(axis=0, keepdims=True) + y.mean()
+    ref = stats.shapiro(r.ravel())
+    out = residual_normality(table)
+    assert out["n"] == 30
+    np.testing.assert_allclose([out["W"], out["p"]], [ref.statistic, ref.pvalue], rtol=1e-12)
+    np.testing.assert_allclose(r.sum(axis=0), 0, atol=1e-9)  # cell effects removed

@@ -118,7 +118,7 @@ class TrialRunner:
     def reset(self) -> None:
         """Arm to the task's start pose, assistant and input filters cleared."""
         self.robot.reset_to(self.task)
-        if self.assistant is not None:
+        if self.assistant is not None and hasattr(self.assistant, "reset"):
             self.assistant.reset()
         if self.degradation is not None:
             self.degradation.reset()

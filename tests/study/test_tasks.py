@@ -147,3 +147,25 @@ def test_restricted_closest_search_stays_in_range():
     # the start of the line is closest globally, but the search is held to [0.3, 0.4]
     _, _, sigma = t.closest(t.start, 0.3, 0.4)
     assert 0.3 - 1e-12 <= sigma <= 0.4 + 1e-12
+
+
+from hypothesis import given, settings, strategies as st   # noqa: E402
+
+
+@settings(max_examples=300, deadline=None)
+@given(name=st.sampled_from(sorted(TASKS)), data=st.data())
+def test_deviation_agrees_with_a_dense_polyline_search(name, data):
+    """Against brute force: never more than the distance to any path sample, and equal
+    to the polyline distance wherever the closest point is inside the path."""
+    t = TASKS[name]
+    s = np.array(data.draw(st.lists(st.floats(-0.4, 0.4), min_size=t.dim, max_size=t.dim)))
+    dense = np.linalg.norm(t.polyline - s, axis=1)
+    dev = t.deviation(s)
+    assert 0.0 <= dev <= dense.min() + 1e-12
+    p, tan, sigma = t.closest(s)
+    assert abs(np.linalg.norm(tan) - 1.0) < 1e-12 and 0.0 <= sigma <= t.length
+    if 1e-9 < sigma < t.length - 1e-9:
+        # inside the path dev is the exact distance; the nearest 2 mm sample is <= 1 mm further
+        assert np.linalg.norm(s - p) == pytest.approx(dev, abs=1e-12)
+        assert dense.min() <= dev + 1e-3 + 1e-12
+        np.testing.assert_allclose(t.point_at(sigma), p, atol=1e-12)

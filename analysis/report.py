@@ -200,11 +200,13 @@ def blocks(summary) -> list[tuple]:
         b.append(("table", _anova_table(res.anova)))
         if res.normality:
             nm = res.normality
-            b.append(("p", f"Residuals (participant x cell, participant and cell means removed, "
-                           f"N = {nm['n']}): Shapiro-Wilk W = {apa.bounded(nm['W'], 3)}, {apa.p_value(nm['p'])}"
-                           + (" - residuals depart from normality; read the paired-t/Holm line "
-                              "and consider a transform (e.g. log time)" if nm["p"] < opt.alpha
-                              else "") + "."))
+            text = (f"Residuals (participant x cell, participant and cell means removed, "
+                    f"N = {nm['n']}): Shapiro-Wilk W = {apa.bounded(nm['W'], 3)}, "
+                    f"{apa.p_value(nm['p'])}")
+            if nm["p"] < opt.alpha:
+                text += (" - residuals depart from normality; read the paired-t/Holm line and "
+                         "consider a transform (e.g. log time)")
+            b.append(("p", text + "."))
         sph = res.anova[res.anova["df1"] > 1]
         if len(sph):
             b.append(("h3", "Sphericity"))

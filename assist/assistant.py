@@ -10,6 +10,7 @@ from .config import AssistConfig
 from .confidence import c1_from, c2_from, motion_angle, residual_sum
 from .kernels import Kernel
 from .kpca import MovingWindowKPCA
+from .checks import as_state
 from .preimage import choose_components, fit_preimage
 
 NAN = float("nan")
@@ -26,19 +27,6 @@ class StepResult:
     c3: float
     confidence: float        # the c actually used for the blend
     diagnostics: dict[str, float] = field(default_factory=dict)
-
-
-def as_state(value, name: str, dim: int) -> np.ndarray:
-    """Validate a state: finite floats of shape (dim,); ValueError naming `name` otherwise."""
-    try:
-        a = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected {dim} numbers, got {value!r}") from None
-    if a.shape != (dim,):
-        raise ValueError(f"{name}: expected shape ({dim},), got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name}: expected finite numbers, got {a.tolist()}")
-    return a.copy()
 
 
 class _Window:

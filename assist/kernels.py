@@ -52,15 +52,22 @@ class Kernel:
         if not self.has_features:
             raise ValueError("features: only the polynomial kernel with coef0 >= 0 has a finite feature map")
         p = int(self.degree)
-        exps = _monomials(X.shape[1], p, self.coef0 == 0)
-        tot = exps.sum(1)
-        # multinomial expansion of (gamma x.y + coef0)^p, split symmetrically between x and y
-        coef = np.array([factorial(p) / (np.prod([factorial(int(a)) for a in e]) * factorial(p - int(t)))
-                         for e, t in zip(exps, tot)])
-        w = np.sqrt(coef * self.gamma ** tot * (self.coef0 ** (p - tot) if self.coef0 else (tot == p)))
-        powers = X[:, :, None] ** np.arange(p + 1)          # (m, d, p+1)
+        exps, w = _feature_weights(X.shape[1], p, float(self.gamma), float(self.coef0))
+        powers = X[:, :, None] ** np.arange(p + 1)              # (m, d, p+1)
         cols = powers[:, np.arange(X.shape[1])[None, :], exps]  # (m, F, d)
         return cols.prod(2) * w
+
+
+@lru_cache(maxsize=64)
+def _feature_weights(dim: int, p: int, gamma: float, coef0: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exponents and weights of the multinomial expansion of (gamma x.y + coef0)^p,
+    split symmetrically between x and y."""
+    exps = _monomials(dim, p, coef0 == 0)
+    tot = exps.sum(1)
+    coef = np.array([factorial(p) / (np.prod([factorial(int(a)) for a in e]) * factorial(p - int(t)))
+                     for e, t in zip(exps, tot)])
+    off = coef0 ** (p - tot) if coef0 else (tot == p).astype(float)
+    return exps, np.sqrt(coef * gamma ** tot * off)
 
 
 @lru_cache(maxsize=64)

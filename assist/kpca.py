@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import eigh
 
+from .checks import as_state
 from .kernels import Kernel
 
 ROUTES = ("auto", "exact", "gram", "explicit")
@@ -69,6 +70,8 @@ class MovingWindowKPCA:
         self._Q = np.zeros((0, 0))           # gram/exact: eigenvectors over slots
         self._GQ = np.zeros((0, 0))
         self._K = np.zeros((M, M)) if self.route != "explicit" else None
+        self._r = np.zeros(0)                # row means of K
+        self._dQ = np.zeros((0, 0))          # last change of the top eigenvectors
         if self.route == "explicit":
             F = self.kernel.n_features(d)
             self._Phi = np.zeros((M, F))
@@ -114,7 +117,8 @@ class MovingWindowKPCA:
 
     # ----------------------------------------------------------------- push
     def push(self, x: np.ndarray) -> None:
-        x = np.asarray(x, dtype=float).reshape(self.dim)
+        """Add a state, dropping the oldest when the window is full. ValueError on bad x."""
+        x = as_state(x, "x", self.dim)
         s = self._head
         old = self._X[s].copy() if self.full else None
         if old is not None:
@@ -127,17 +131,23 @@ class MovingWindowKPCA:
         self._head = (s + 1) % self.window
         self.stats["pushes"] += 1
         self._since_resolve += 1
-        if self._needs_renorm():
+        if self._n <= _EXACT_BELOW or self._since_resolve >= self.resolve_every:
+            if self._needs_renorm():
+                self._renormalise()
+            self._resolve()
+        elif self._needs_renorm():
             self._renormalise()
-            self._resolve()
-        elif self._since_resolve >= self.resolve_every or self._n <= _EXACT_BELOW:
-            self._resolve()
+            if self.route == "gram":
+                self._rewarm()
+            else:
+                self._resolve()
         elif self.route == "explicit":
             self._push_explicit(s, old)
         elif self.route == "gram":
             self._push_gram(s, old is not None)
         else:
-            self._resolve()
+            self._K_row(s)
+            self._resolve(kernel=False)
 
     def _window_stats(self) -> tuple[np.ndarray, float]:
         n = max(self._n, 1)
@@ -167,8 +177,11 @@ class MovingWindowKPCA:
         self.stats["renormalisations"] += 1
 
     # ----------------------------------------------------------------- exact
-    def _resolve(self) -> None:
-        """Exact re-solve of the current window (also resets running sums)."""
+    def _resolve(self, kernel: bool = True) -> None:
+        """Exact re-solve of the current window (also resets running sums).
+
+        kernel=False reuses the stored kernel matrix (the exact route keeps it by rows).
+        """
         n, idx = self._n, self.order()
         self._since_resolve = 0
         self.stats["resolves"] += 1
@@ -183,7 +196,9 @@ class MovingWindowKPCA:
             self._eig_explicit()
             return
         m = len(Z)
-        self._K[:m, :m] = self.kernel(Z, Z)
+        if kernel:
+            self._K[:m, :m] = self.kernel(Z, Z)
+        self._r = self._K[:m, :m].mean(0)
         G = self._centred_gram()
         b = min(self.n_track + self.oversample, n)
         w, Q = eigh(G, subset_by_index=[n - b, n - 1], driver="evr")
@@ -194,8 +209,22 @@ class MovingWindowKPCA:
     def _centred_gram(self) -> np.ndarray:
         m = self._n
         K = self._K[:m, :m]
-        r = K.mean(0)
+        r = self._r
         return K - r[:, None] - r[None, :] + r.mean()
+
+    def _rewarm(self) -> None:
+        """After a normalisation change every kernel entry moves a little: recompute K and
+        refine the previous eigenvectors (warm start) instead of a full re-solve."""
+        m = self._n
+        Z = self.normalised(self._X[:m])
+        self._K[:m, :m] = self.kernel(Z, Z)
+        self._r = self._K[:m, :m].mean(0)
+        b = min(self.n_track + self.oversample, m)
+        Q, extra = self._Q, np.zeros((m, 0))
+        if Q.shape[0] < m:  # the window also grew by this push
+            Q = np.vstack([Q, np.zeros((m - Q.shape[0], Q.shape[1]))])
+            extra = np.eye(m)[:, Q.shape[0] - 1:]
+        self._rayleigh_ritz(Q, self._gmul(Q), extra, b)
 
     # ----------------------------------------------------------------- explicit route
     def _push_explicit(self, s: int, replaced: bool | np.ndarray | None) -> None:
@@ -225,9 +254,21 @@ class MovingWindowKPCA:
         z = self.normalised(self._X[s][None])
         Zall = self.normalised(self._X[:m])
         row = self.kernel(z, Zall)[0]
-        delta = row - self._K[s, :m]
+        grew = self._n > len(self._r)
+        delta = row - (0.0 if grew else self._K[s, :m])
+        if grew:
+            delta[s] = row[s]
         self._K[s, :m] = row
         self._K[:m, s] = row
+        if grew:  # the window grew by one: mean over one more column
+            r = np.empty(m)
+            r[:-1] = (self._r * (m - 1) + row[:-1]) / m
+            r[-1] = row.mean()
+            self._r = r
+        else:
+            r = self._r + delta / m
+            r[s] = row.mean()
+            self._r = r
         return delta
 
     def _gmul(self, V: np.ndarray) -> np.ndarray:
@@ -249,7 +290,9 @@ class MovingWindowKPCA:
             Q = self._Q
             # G_new Q = G_old Q + h (w^T Q) + w (h^T Q): O(M b), no matvec with G
             GQ = self._GQ + np.outer(h, w @ Q) + np.outer(w, h @ Q)
-            extra = np.column_stack([h, w])
+            # the last push's change of the top vectors predicts this one's (the window
+            # slides smoothly), so it joins the first search space at no extra pass over K
+            extra = np.column_stack([h, w, self._dQ]) if self._dQ.shape[0] == m else np.column_stack([h, w])
         else:
             self._K_row(s)
             Q = np.vstack([self._Q, np.zeros((1, self._Q.shape[1]))])
@@ -258,31 +301,48 @@ class MovingWindowKPCA:
             e[s] = 1.0
             extra = e[:, None]
         b = min(self.n_track + self.oversample, m)
+        Q_old = self._Q
         self._rayleigh_ritz(Q, GQ, extra, b)
+        D = min(self.n_track, b)
+        if replaced and self._Q.shape == Q_old.shape:
+            sign = np.sign(np.einsum("ij,ij->j", Q_old[:, :D], self._Q[:, :D]))
+            self._dQ = self._Q[:, :D] - Q_old[:, :D] * np.where(sign == 0, 1.0, sign)
+        else:
+            self._dQ = np.zeros((0, 0))
 
     def _rayleigh_ritz(self, Q, GQ, extra, b) -> None:
+        """Rayleigh-Ritz on a growing search space V = [Q, extra, residuals, ...].
+
+        The space keeps every direction added during this push (a block Krylov space, so
+        convergence is much faster than restarted iteration); each iteration costs one
+        pass over K for the new directions. It is truncated to the top b Ritz vectors at
+        the end, or when it reaches `max_space` columns.
+        """
         D = min(self.n_track, b)
+        V, GV = Q, GQ
+        max_space = max(4 * b, b + 12)
         for it in range(self.max_iter + 1):
-            Z = _orth_against(Q, extra)
+            Z = _orth_against(V, extra)
             if Z.shape[1]:
-                GZ = self._gmul(Z)
-                V, GV = np.hstack([Q, Z]), np.hstack([GQ, GZ])
-            else:
-                V, GV = Q, GQ
+                V, GV = np.hstack([V, Z]), np.hstack([GV, self._gmul(Z)])
             T = V.T @ GV
             w, Y = np.linalg.eigh(0.5 * (T + T.T))
             top = np.argsort(w)[::-1][:b]
             w, Y = w[top], Y[:, top]
             Q, GQ = V @ Y, GV @ Y
-            R = GQ - Q * w
+            R = GQ[:, :D] - Q[:, :D] * w[:D]
             rn = np.linalg.norm(R, axis=0)
             scale = max(abs(w[0]), np.finfo(float).tiny)
-            res = float(rn[:D].max() / scale)
+            res = float(rn.max() / scale)
             self.stats["iterations"] += 1
             if res <= self.tol:
                 self._w, self._Q, self._GQ = w, Q, GQ
                 self.stats["residual"] = res
                 return
+            if V.shape[1] + D > max_space:  # restart from the current Ritz vectors
+                V, GV = Q, GQ
+            # expand with the residuals of the unconverged top-D vectors; the guard
+            # vectors ride along and sharpen over successive pushes
             extra = R[:, rn / scale > self.tol]
         # drift guard: the iteration did not converge, solve exactly
         self.stats["guard_resolves"] += 1
@@ -340,7 +400,7 @@ class MovingWindowKPCA:
         m = self._n
         Zw = self.normalised(self._X[:m])
         Kx = self.kernel(Z, Zw)
-        r = self._K[:m, :m].mean(0)
+        r = self._r
         return Kx - Kx.mean(1, keepdims=True) - r[None, :] + r.mean()
 
 

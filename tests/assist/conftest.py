@@ -1,0 +1,9 @@
+import pytest
+from threadpoolctl import threadpool_limits
+
+
+@pytest.fixture(autouse=True)
+def _one_blas_thread():
+    # the machine is shared; oversubscribed BLAS threads make small eigh calls 40x slower
+    with threadpool_limits(1):
+        yield

@@ -132,7 +132,7 @@ class DiffIK:
             info.limited = sorted(set(info.limited) | set(fixed))
             budget = np.maximum(budget - np.abs(dq), 0.0)
             q = q + dq
-        q = np.clip(q, self.lo, self.hi)   # guards against float drift only
+        q = np.clip(q, self.kin.lower, self.kin.upper)   # hard limits; guards float drift only
         p, R = self.kin.fk(q)
         info.error_m = float(np.linalg.norm(p_target - p))
         info.rot_error_rad = float(np.linalg.norm(pin.log3(self.R_target @ R.T)))

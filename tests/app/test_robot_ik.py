@@ -156,3 +156,15 @@ def test_speed_caps_follow_the_config(robot):
 def test_nan_target_is_refused(robot):
     with pytest.raises(ValueError, match="finite xyz"):
         robot.ik.step(robot.q_home, [np.nan, 0, 0], DT)
+
+
+def test_a_start_inside_the_limit_margin_moves_back_smoothly(robot):
+    """Starting at the hard limit (inside the margin): no jump, it walks back in."""
+    ik = robot.ik
+    q = robot.q_home.copy()
+    q[5] = robot.kin.upper[5]                       # joint 6 exactly at its limit
+    q2, _ = ik.step(q, robot.kin.fk(q)[0], DT)
+    assert abs(q2[5] - q[5]) <= ik.speed_caps[5] * DT + 1e-12
+    for _ in range(120):
+        q2, _ = ik.step(q2, PLANAR_FRAME.to_world([0.0, 0.0]), DT)
+    assert q2[5] <= ik.hi[5] + 1e-12

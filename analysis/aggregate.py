@@ -74,6 +74,7 @@ class Aggregation:
     trials_per_cell: pd.DataFrame     # participant x cell counts of included trials
     measures: list[MeasureData] = field(default_factory=list)
     skipped: dict[str, str] = field(default_factory=dict)   # measure -> reason
+    without_main: list[str] = field(default_factory=list)   # recorded, but no analysable trial
 
 
 def default_measures(columns) -> list[Measure]:
@@ -149,6 +150,7 @@ def aggregate(trials: pd.DataFrame, factors: list[str], measures: list[Measure] 
 
     per_cell = kept.groupby(["participant", *factors], observed=True).size()
     agg = Aggregation(design, kept, counts, per_cell.rename("n_trials").reset_index())
+    agg.without_main = sorted(set(trials["participant"].astype(str)) - set(kept["participant"]))
     chosen = list(measures) if measures is not None else default_measures(kept.columns)
     for m in chosen:
         if m.column not in kept.columns:

@@ -168,6 +168,9 @@ def blocks(summary) -> list[tuple]:
     else:
         items.append(f"{c['included']} trials analysed, none timed out")
     items.append("each participant's value in a cell is the mean over its repetitions")
+    if agg.without_main:
+        items.append("recorded but without any completed main trial (left out): "
+                     + ", ".join(agg.without_main))
     items += _exclusion_lines(agg.measures)
     absent = [KNOWN[m].label if m in KNOWN else m for m, why in agg.skipped.items()]
     if absent:

@@ -39,6 +39,11 @@ def test_practice_and_aborted_excluded_timeouts_kept_and_counted():
     # the timeout is a third repetition for P02 none/line: mean(10, 11, 60)
     assert means.loc[("P02", "none", "line"), "value"] == pytest.approx(27.0)
     assert agg.design.levels == (("c1", "none"), ("arc", "line"))   # sorted without a protocol
+    assert agg.without_main == []
+    withdrawn = pd.concat([_trials(), pd.DataFrame([dict(participant="P03", block="practice",
+                                                         status="completed", assistance="none",
+                                                         task="practice", duration_s=5.0)])])
+    assert aggregate(withdrawn, ["assistance", "task"]).without_main == ["P03"]
 
 
 def test_questionnaire_cells_average_only_answered_trials():

@@ -118,6 +118,9 @@ class TrialRunner:
     def reset(self) -> None:
         """Arm to the task's start pose, assistant and input filters cleared."""
         self.robot.reset_to(self.task)
+        # Probe first: a wrapped step() (timing, logging) may reach the real assistant,
+        # and the reset below wipes whatever the probe did to it.
+        self._diag_keys = self._probe_diagnostics()
         if self.assistant is not None and hasattr(self.assistant, "reset"):
             self.assistant.reset()
         if self.degradation is not None:
@@ -128,7 +131,6 @@ class TrialRunner:
         self.finished = False
         self.goal_reached = False
         self.last_error: str | None = None
-        self._diag_keys = self._probe_diagnostics()
 
     def _probe_diagnostics(self) -> list[str]:
         """The assistant's diagnostic keys, from a throwaway copy, so every row has the same columns."""

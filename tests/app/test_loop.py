@@ -90,6 +90,19 @@ def test_assistant_target_is_what_the_arm_tracks(robot):
     assert task.from_world(robot.ee_world())[1] == pytest.approx(0.06, abs=0.003)
 
 
+def test_reset_leaves_a_wrapped_assistant_clean(robot):
+    """The diagnostics probe must not leave a state in the real assistant's window."""
+    from assist import AssistConfig, ConstraintAssistant
+    task = get_task("line")
+    a = ConstraintAssistant(AssistConfig(confidence="c1", window=30), dim=2)
+    run = TrialRunner(robot, task, a)
+    inner = a.step
+    a.step = lambda s, su: inner(s, su)              # as a timing wrapper would
+    run.reset()
+    assert a.window.n == 0
+    assert "d_t" in run.tick([0.5, 0.0])
+
+
 @pytest.mark.parametrize("mode", ["nan", "raise"])
 def test_failing_assistant_falls_back_to_the_raw_input(robot, mode):
     task = get_task("line")

@@ -28,6 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", default="semicircle")
     parser.add_argument("--variant", default="paper", help="assist variant for the c1/c3 stages")
     parser.add_argument("--no-assist", action="store_true", help="skip the assisted stages")
+    parser.add_argument("--accuracy", action="store_true",
+                        help="also measure FK/Jacobian parity, settled error, tracking lag, full-stick speed")
     parser.add_argument("--json", metavar="FILE", help="also write the numbers as JSON")
 
 
@@ -58,6 +60,53 @@ def _drive(task, runner, ticks: int, seed: int = 0, timed=None) -> list[float]:
         out.append((time.perf_counter() - t0) * 1000.0)
         i += 1
     return out
+
+
+def accuracy(robot, task) -> dict:
+    """The numbers docs/robot.md quotes; the tests assert thresholds on the same procedures."""
+    import math
+
+    import mujoco
+
+    from app.loop import TrialRunner
+    from study.tasks import PLANAR_FRAME, get_task
+
+    kin, m = robot.kin, robot.model
+    d = mujoco.MjData(m)
+    site = m.site(robot.ee_site).id
+    rng = np.random.default_rng(0)
+    lo = np.where(kin.limited, kin.lower, -math.pi)
+    hi = np.where(kin.limited, kin.upper, math.pi)
+    fk = jac = 0.0
+    for q in rng.uniform(lo, hi, size=(200, kin.n)):
+        d.qpos[robot._qadr] = q
+        mujoco.mj_forward(m, d)
+        p, R = kin.fk(q)
+        fk = max(fk, np.abs(p - d.site_xpos[site]).max(), np.abs(R - d.site_xmat[site].reshape(3, 3)).max())
+        jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, d, jp, jr, site)
+        jac = max(jac, np.abs(kin.jacobian(q) - np.vstack([jp, jr])[:, robot._dadr]).max())
+    robot.reset_to(task)
+    lag = 0.0
+    for i in range(int(task.length / 0.08 * 60)):
+        robot.set_target_world(task.to_world(task.point_at(0.08 * i / 60)))
+        robot.step_control()
+        lag = max(lag, float(np.linalg.norm(robot.ee_world() - robot.target)))
+    robot.reset()
+    settled = 0.0
+    xs, ys = np.linspace(-0.27, 0.27, 7), np.linspace(-0.16, 0.15, 5)
+    for i, y in enumerate(ys):
+        for x in (xs if i % 2 == 0 else xs[::-1]):
+            goal = PLANAR_FRAME.to_world([x, y])
+            robot.set_target_world(goal)
+            for _ in range(90):
+                robot.step_control()
+            settled = max(settled, float(np.linalg.norm(robot.ee_world() - goal)))
+    run = TrialRunner(robot, get_task("line"), None)
+    xs_run = [run.tick([1.0, 0.0])["s_0"] for _ in range(200)]
+    return {"fk_parity_max": fk, "jacobian_vs_mujoco_max": jac,
+            "tracking_lag_at_0.08_m_s_max_m": lag, "settled_error_35_plane_points_max_m": settled,
+            "full_stick_speed_m_s": (xs_run[199] - xs_run[100]) / (99 / 60)}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -133,6 +182,12 @@ def run(args: argparse.Namespace) -> int:
     for name, st in stages.items():
         print(f"{name:28s} {st['median_ms']:10.3f} {st['p99_ms']:8.3f} {st['max_ms']:8.3f} "
               f"{st['median_ms'] / base:10.1f} {st['budget_fraction_p99'] * 100:10.1f}%")
+    if args.accuracy:
+        acc = accuracy(robot, task)
+        result["accuracy"] = acc
+        print("accuracy (not timed):")
+        for k, v in acc.items():
+            print(f"  {k:38s} {v:.3g}")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
     return 0

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import tempfile
 import time
@@ -33,15 +34,21 @@ def _time(fn, repeat):
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.participants < 2 or args.repetitions < 1 or args.repeat < 1:
+        print("bench analysis: need --participants >= 2, --repetitions >= 1, --repeat >= 1")
+        return 2
+    if args.keep:
+        return _run(args, Path(args.keep))
+    with tempfile.TemporaryDirectory(prefix="bench_analysis_") as tmp:
+        return _run(args, Path(tmp))
+
+
+def _run(args: argparse.Namespace, work: Path) -> int:
     import pingouin as pg
 
     from analysis.run import analyze, load, write_outputs
     from analysis.synthetic import SyntheticStudy, write_study
 
-    if args.participants < 2 or args.repetitions < 1 or args.repeat < 1:
-        print("bench analysis: need --participants >= 2, --repetitions >= 1, --repeat >= 1")
-        return 2
-    work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_analysis_"))
     spec = SyntheticStudy(study="bench", participants=args.participants,
                           repetitions=args.repetitions, practice_trials=1, seed=1)
     t0 = time.perf_counter()
@@ -87,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
     ]
     result = {
         "benchmark": "analysis",
+        "load_average_1min": round(os.getloadavg()[0], 2),
         "config": {"participants": args.participants, "cells": 6, "repetitions": args.repetitions,
                    "trials_analysed": n_trials, "measures": len(summary.results),
                    "repeat": args.repeat, "study_written_s": round(t_write, 3)},
@@ -97,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     }
     print(f"bench analysis: {args.participants} participants x 6 cells x {args.repetitions} "
           f"repetitions = {n_trials} trials, {len(summary.results)} measures, "
-          f"median of {args.repeat} runs")
+          f"median of {args.repeat} runs, load average {os.getloadavg()[0]:.1f}")
     print(f"{'stage':50s} {'median s':>9s} {'min s':>9s}")
     for name, t in rows:
         print(f"{name:50s} {med(t):9.3f} {min(t):9.3f}")

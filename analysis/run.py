@@ -12,7 +12,7 @@ import pandas as pd
 
 from analysis.aggregate import KNOWN, Aggregation, Measure, aggregate, design_factors
 from analysis.rm_anova import AnalysisError
-from analysis.stats import MeasureResult, Options, analyse
+from analysis.stats import MeasureResult, Options, analyse, pick_simple_factor
 
 
 @dataclass
@@ -129,6 +129,7 @@ def analyze(path: str | Path, opt: Options | None = None, measures: list[str] | 
         raise AnalysisError(f"--measures: {unknown} not in trials.csv; numeric columns are "
                             f"{[c for c in trials.columns if pd.api.types.is_numeric_dtype(trials[c])]}")
     agg = aggregate(trials, used, resolve_measures(measures), order)
+    pick_simple_factor(agg.design, opt.simple_factor)   # a wrong --simple-effects fails once, here
     results, failures = [], {}
     for md in agg.measures:
         try:
@@ -136,8 +137,8 @@ def analyze(path: str | Path, opt: Options | None = None, measures: list[str] | 
         except AnalysisError as exc:
             failures[md.measure.column] = str(exc)
     if not results:
-        raise AnalysisError(f"{path}: no measure could be analysed: " +
-                            "; ".join(failures.values() or agg.skipped.values()))
+        reasons = [f"{m}: {why}" for m, why in (failures or agg.skipped).items()]
+        raise AnalysisError(f"{path}: no measure could be analysed - " + "; ".join(reasons))
     sim = trials["simulated"].astype(str).str.lower().isin(["true", "1"]) \
         if "simulated" in trials else pd.Series([False])
     summary = Summary(

@@ -90,6 +90,9 @@ def test_too_few_participants_is_a_clear_error(tmp_path, capsys):
     assert "no such study folder" in capsys.readouterr().err
     assert main(["analyze", str(one), "--levels", "assistance"]) == 2
     assert "expected FACTOR=LEVEL" in capsys.readouterr().err
+    assert main(["analyze", str(one), "--simple-effects", "speed"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("'speed' is not a factor of this study") == 1
     assert main(["analyze", str(one), "--measures", "duraton_s"]) == 2
     assert "['duraton_s'] not in trials.csv" in capsys.readouterr().err
 

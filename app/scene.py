@@ -9,8 +9,6 @@ and goal markers, cursor, inferred constraint, raw-input ghost) live here too.
 """
 from __future__ import annotations
 
-import threading
-
 import mujoco
 import numpy as np
 import trimesh
@@ -137,7 +135,7 @@ class TaskOverlay:
         self.server = server
         p = np.asarray(path_world, dtype=float)
         self.path = server.scene.add_line_segments(
-            f"{root}/path", np.stack([p[:-1], p[1:]], axis=1), colors=(20, 110, 230), line_width=7.0)
+            f"{root}/path", np.stack([p[:-1], p[1:]], axis=1), colors=(20, 110, 230), thickness=7.0, thickness_units="screen")
         self.start = server.scene.add_icosphere(f"{root}/start", radius=0.02, color=(20, 110, 230),
                                                 position=p[0])
         self.goal = server.scene.add_icosphere(f"{root}/goal", radius=0.025, color=(240, 140, 0),
@@ -147,24 +145,40 @@ class TaskOverlay:
         self.ghost = server.scene.add_icosphere(f"{root}/ghost", radius=cursor_radius * 0.8,
                                                 color=(200, 60, 200), opacity=0.45, visible=False)
         self.constraint = server.scene.add_point_cloud(
-            f"{root}/constraint", points=np.zeros((1, 3), np.float32), colors=(0, 180, 120),
+            f"{root}/constraint", points=p[:1].astype(np.float32), colors=(0, 180, 120),
             point_size=0.008, visible=False)
-        self._lock = threading.Lock()
+        self.trail = server.scene.add_point_cloud(
+            f"{root}/trail", points=p[:1].astype(np.float32), colors=(250, 250, 250),
+            point_size=0.004, visible=False)
+        self._sent: dict = {}
 
-    def set_visible(self, ghost: bool, constraint: bool) -> None:
+    def set_visible(self, ghost: bool, constraint: bool, trail: bool = False) -> None:
         self.ghost.visible = ghost
         self.constraint.visible = constraint
+        self.trail.visible = trail
 
-    def update(self, cursor_world, ghost_world=None, constraint_world=None) -> None:
-        """Called from the render thread, inside the same atomic batch as the arm."""
-        self.cursor.position = np.asarray(cursor_world, dtype=float)
+    def update(self, cursor_world, ghost_world=None, constraint_world=None, trail_world=None) -> None:
+        """Called from the render thread, inside the same atomic batch as the arm.
+        Only what changed is sent: every message makes the browser draw a frame."""
+        self._set(self.cursor, "position", cursor_world)
         if ghost_world is not None and self.ghost.visible:
-            self.ghost.position = np.asarray(ghost_world, dtype=float)
+            self._set(self.ghost, "position", ghost_world)
         if constraint_world is not None and self.constraint.visible and len(constraint_world):
-            self.constraint.points = np.asarray(constraint_world, dtype=np.float32)
+            self._set(self.constraint, "points", constraint_world, np.float32)
+        if trail_world is not None and self.trail.visible and len(trail_world):
+            self._set(self.trail, "points", trail_world, np.float32)
+
+    def _set(self, handle, prop: str, value, dtype=float) -> None:
+        v = np.asarray(value, dtype=dtype)
+        key = (id(handle), prop)
+        old = self._sent.get(key)
+        if old is not None and old.shape == v.shape and np.allclose(old, v, atol=1e-5):
+            return
+        self._sent[key] = v
+        setattr(handle, prop, v)
 
     def remove(self) -> None:
-        for h in (self.path, self.start, self.goal, self.cursor, self.ghost, self.constraint):
+        for h in (self.path, self.start, self.goal, self.cursor, self.ghost, self.constraint, self.trail):
             h.remove()
 
 

@@ -53,8 +53,10 @@ class Flow:
     # ---- the current screen -------------------------------------------------------
     @property
     def state(self) -> State:
+        """The state the screen shows (under a pause: the one paused from)."""
         s = self.session
-        return s.paused_from if s.state == State.PAUSED else s.state
+        st, frm = s.state, s.paused_from
+        return (frm or State.CONSENT) if st == State.PAUSED else st
 
     @property
     def paused(self) -> bool:

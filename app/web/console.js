@@ -23,8 +23,9 @@
     if (viewerSet) return; viewerSet = true;
     const v = cfg.viewer || {};
     const wsProto = location.protocol === "https:" ? "wss:" : "ws:";
-    const sock = v.websocket || `${wsProto}//${location.hostname}:${v.port}`;
-    $("viewer").src = `/viewer/?websocket=${encodeURIComponent(sock)}`;
+    const alt = { "localhost": "127.0.0.1", "127.0.0.1": "localhost" }[location.hostname] || location.hostname;
+    const sock = v.websocket || `${wsProto}//${alt}:${v.port}`;
+    $("viewer").src = v.url || `${location.protocol}//${alt}:${v.port}/?websocket=${encodeURIComponent(sock)}`;
   }
   function cmd(name, extra) { if (ws && ws.readyState === 1)
     ws.send(JSON.stringify(Object.assign({ type: "command", name }, extra || {}))); }
@@ -34,7 +35,7 @@
   $("addnote").addEventListener("click", () => { const t = $("note").value.trim();
     if (t) { cmd("note", { text: t }); $("note").value = ""; } });
   for (const k of ["constraint", "ghost", "confidence"])
-    $(`ov_${k}`).addEventListener("change", (e) => cmd("overlay", { name: k, on: e.target.checked }));
+    $(`ov_${k}`).addEventListener("change", (e) => cmd("overlay", { overlay: k, on: e.target.checked }));
 
   function render(m) {
     $("heading").textContent = `Experimenter console — ${m.study || ""}`;

@@ -11,8 +11,8 @@
   let seq = 0, focused = document.hasFocus() || document.visibilityState === "visible";
   let padTs = -1, padAxes = [0, 0], padA = false, padConnected = false;
   const keys = new Set();
-  let keyA = false;
-  let lastA = false, lastNavX = 0, navRepeatAt = 0;
+  let keyA = false, keyAEdge = false;   // edge latch: a tap shorter than one send period still counts
+  let lastA = false, lastNavX = 0, navRepeatAt = 0, navArmed = false;
   let likertSel = null, tlxIndex = 0, tlxValues = {};
 
   // ---- connection ---------------------------------------------------------
@@ -37,8 +37,13 @@
     const frame = $("viewer");
     if (frame.dataset.ready) return;
     const wsProto = location.protocol === "https:" ? "wss:" : "ws:";
-    const sock = v.websocket || `${wsProto}//${location.hostname}:${v.port}`;
-    frame.src = `/viewer/?websocket=${encodeURIComponent(sock)}`;
+    // The viewer runs in a cross-site frame when it can (localhost <-> 127.0.0.1):
+    // Chromium then renders it in its own process, so WebGL never starves this
+    // page's input loop. Behind a proxy (v.url given) it is wherever the proxy says.
+    const alt = { "localhost": "127.0.0.1", "127.0.0.1": "localhost" }[location.hostname] || location.hostname;
+    const host = v.url ? null : `${location.protocol}//${alt}:${v.port}`;
+    const sock = v.websocket || `${wsProto}//${alt}:${v.port}`;
+    frame.src = v.url || `${host}/?websocket=${encodeURIComponent(sock)}${v.query ? "&" + v.query : ""}`;
     frame.dataset.ready = "1";
     // same origin: keys pressed while the viewer has focus still count
     frame.addEventListener("load", () => {
@@ -54,7 +59,7 @@
   function onKeyDown(e) {
     if (KEYMAP[e.code]) { keys.add(e.code); e.preventDefault(); navKey(KEYMAP[e.code][0]); }
     if (e.code === "Enter" || e.code === "Space" || e.code === "NumpadEnter") {
-      if (!e.repeat) keyA = true; e.preventDefault(); }
+      if (!e.repeat) { keyA = true; keyAEdge = true; } e.preventDefault(); }
     if (/^Digit[1-7]$/.test(e.code) && state.screen === "rating") choose(+e.code.slice(5));
   }
   function onKeyUp(e) {
@@ -98,9 +103,10 @@
     const k = keyAxes();
     const useKeys = keys.size > 0 || keyA || !padConnected;
     const axes = useKeys ? k : padAxes.slice();
-    const a = keyA || padA;
+    const a = keyA || padA || keyAEdge;
+    const edge = keyAEdge; keyAEdge = false;
     const source = padConnected && !useKeys ? "gamepad" : (keys.size || keyA ? "keyboard" : (padConnected ? "gamepad" : "none"));
-    return { axes: focused ? axes : axes.map(() => 0), a: focused && a, source };
+    return { axes: focused ? axes : axes.map(() => 0), a: focused && a, edge: focused && edge, source };
   }
 
   let sender = null;
@@ -117,20 +123,21 @@
   }
 
   function drawStick(inp) {
-    $("rawdot").setAttribute("cx", inp.axes[0]); $("rawdot").setAttribute("cy", -inp.axes[1]);
-    $("dz").setAttribute("r", config.deadzone || 0.15);
-    $("source").textContent = { gamepad: "gamepad", keyboard: "keyboard", none: "no input" }[inp.source];
+    setAttr("rawdot", "cx", inp.axes[0].toFixed(2)); setAttr("rawdot", "cy", (-inp.axes[1]).toFixed(2));
+    setAttr("dz", "r", config.deadzone || 0.15);
+    setText("source", { gamepad: "gamepad", keyboard: "keyboard", none: "no input" }[inp.source]);
   }
 
   // ---- flow navigation with the pad ----------------------------------------
   function uiFromInput(inp) {
     if (role !== "controller") return;
     const x = inp.axes[0], now = performance.now();
-    if (Math.abs(x) > 0.6 && (Math.abs(lastNavX) <= 0.6 || now > navRepeatAt)) {
+    if (Math.abs(x) < 0.3) navArmed = true;   // a stick still held from the trial does not choose
+    if (navArmed && Math.abs(x) > 0.6 && (Math.abs(lastNavX) <= 0.6 || now > navRepeatAt)) {
       navKey(Math.sign(x)); navRepeatAt = now + 450;
     }
     lastNavX = x;
-    if (inp.a && !lastA) pressA();
+    if (inp.edge || (inp.a && !lastA)) pressA();
     lastA = inp.a;
   }
   function navKey(dx) {
@@ -156,35 +163,42 @@
   }
 
   // ---- drawing --------------------------------------------------------------
-  function showBanner(text) { const b = $("banner"); b.textContent = text || ""; b.classList.toggle("hidden", !text); }
+  // Write to the DOM only when a value changes: every write costs a repaint,
+  // and the page shares its main thread with the WebGL viewer.
+  const shown = new Map();
+  function setText(id, v) { v = String(v ?? ""); if (shown.get(id) !== v) { shown.set(id, v); $(id).textContent = v; } }
+  function setAttr(id, k, v) { const key = id + "." + k; v = String(v);
+    if (shown.get(key) !== v) { shown.set(key, v); $(id).setAttribute(k, v); } }
+  function setStyle(id, k, v) { const key = id + ":" + k;
+    if (shown.get(key) !== v) { shown.set(key, v); $(id).style[k] = v; } }
+  function setClass(id, cls, on) { const key = id + "~" + cls;
+    if (shown.get(key) !== on) { shown.set(key, on); $(id).classList.toggle(cls, on); } }
+  function showBanner(text) { setText("banner", text || ""); setClass("banner", "hidden", !text); }
   function render(msg) {
     const changed = msg.screen_id !== state.screen_id;
     Object.assign(state, msg);
-    if (changed) { likertSel = null; tlxIndex = 0; tlxValues = {}; }
-    const card = $("screen");
-    card.classList.toggle("trial", msg.screen === "trial" && !msg.banner);
-    $("title").textContent = msg.title || "";
-    $("text").textContent = msg.text || "";
-    $("hint").textContent = role === "observer" ? "Observer view: another window controls the robot." : (msg.hint || "");
-    $("countdown").textContent = msg.screen === "countdown" ? String(msg.countdown) : "";
-    const nb = $("next");
-    nb.classList.toggle("hidden", !msg.button || role !== "controller");
-    nb.textContent = msg.button || "";
-    $("likert").classList.toggle("hidden", msg.screen !== "rating");
-    $("tlx").classList.toggle("hidden", msg.screen !== "tlx");
+    if (changed) { likertSel = null; tlxIndex = 0; tlxValues = {}; navArmed = false; }
+    setClass("screen", "trial", msg.screen === "trial" && !msg.banner);
+    setText("title", msg.title);
+    setText("text", msg.text);
+    setText("hint", role === "observer" ? "Observer view: another window controls the robot." : msg.hint);
+    setText("countdown", msg.screen === "countdown" ? String(msg.countdown) : "");
+    setClass("next", "hidden", !msg.button || role !== "controller");
+    setText("next", msg.button || "");
+    setClass("likert", "hidden", msg.screen !== "rating");
+    setClass("tlx", "hidden", msg.screen !== "tlx");
     if (msg.screen === "rating" && changed) buildLikert();
-    if (msg.screen === "tlx") drawTlx();
-    $("progress").textContent = msg.progress || "";
+    if (msg.screen === "tlx" && changed) drawTlx();
+    setText("progress", msg.progress);
     const t = msg.time;
-    $("timefill").style.width = t && t.limit ? `${Math.min(100, 100 * t.elapsed / t.limit)}%` : "0";
-    $("role").textContent = role;
+    setStyle("timefill", "width", t && t.limit ? `${Math.min(100, 100 * t.elapsed / t.limit).toFixed(1)}%` : "0");
+    setText("role", role);
     showBanner(msg.banner);
-    const conf = $("confidence");
-    conf.classList.toggle("hidden", msg.confidence === null || msg.confidence === undefined);
-    if (msg.confidence != null) $("conffill").style.height = `${100 * msg.confidence}%`;
-    if (msg.received) { $("srvdot").setAttribute("cx", msg.received[0] || 0);
-      $("srvdot").setAttribute("cy", -(msg.received[1] || 0)); }
-    document.body.dataset.screen = msg.screen;
+    setClass("confidence", "hidden", msg.confidence === null || msg.confidence === undefined);
+    if (msg.confidence != null) setStyle("conffill", "height", `${(100 * msg.confidence).toFixed(0)}%`);
+    if (msg.received) { setAttr("srvdot", "cx", (msg.received[0] || 0).toFixed(2));
+      setAttr("srvdot", "cy", (-(msg.received[1] || 0)).toFixed(2)); }
+    if (document.body.dataset.screen !== msg.screen) document.body.dataset.screen = msg.screen;
   }
   function buildLikert() {
     const L = state.likert || { question: "", low: "", high: "" };

@@ -72,7 +72,9 @@ def _sphericity_table(anova: pd.DataFrame) -> pd.DataFrame:
         "chi^2": [number(x) for x in a["mauchly_chi2"]], "df": [apa.dof(x) for x in a["mauchly_df"]],
         "p": [_p(p) for p in a["mauchly_p"]],
         "eps GG": [f"{x:.3f}" for x in a["eps_gg"]], "eps HF": [f"{x:.3f}" for x in a["eps_hf"]],
+        "df GG": [f"{apa.dof(x)}, {apa.dof(y)}" for x, y in zip(a["df1_gg"], a["df2_gg"])],
         "p GG": [_p(p) for p in a["p_gg"]],
+        "df HF": [f"{apa.dof(x)}, {apa.dof(y)}" for x, y in zip(a["df1_hf"], a["df2_hf"])],
         "p HF": [_p(p) for p in a["p_hf"]],
     })
 

@@ -208,8 +208,8 @@ def rm_anova(wide: pd.DataFrame, design: Design, correction: str = "auto",
             eta2_partial=ss / (ss + ss_err) if ss + ss_err > 0 else np.nan,
             mauchly_W=w, mauchly_chi2=chi2, mauchly_df=sph_df, mauchly_p=sph_p,
             eps_gg=gg, eps_hf=hf, eps_lb=lb,
-            p_gg=float(stats.f.sf(f_val, df1 * gg, df2 * gg)),
-            p_hf=float(stats.f.sf(f_val, df1 * hf, df2 * hf)),
+            df1_gg=df1 * gg, df2_gg=df2 * gg, p_gg=float(stats.f.sf(f_val, df1 * gg, df2 * gg)),
+            df1_hf=df1 * hf, df2_hf=df2 * hf, p_hf=float(stats.f.sf(f_val, df1 * hf, df2 * hf)),
         ))
     table = pd.DataFrame(rows)
     # Generalised eta^2 (Olejnik & Algina 2003; Bakeman 2005) for all-within designs:

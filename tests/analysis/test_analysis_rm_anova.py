@@ -118,6 +118,8 @@ def test_correction_policy():
     none = _ours(d, levels, "none").iloc[0]
     assert gg.p_rep == gg.p_gg and np.isclose(gg.df1_rep, 3 * gg.eps_gg)
     assert hf.p_rep == hf.p_hf and np.isclose(hf.df2_rep, 33 * hf.eps_hf)
+    np.testing.assert_allclose([gg.df1_gg, gg.df2_gg, gg.df1_hf, gg.df2_hf],
+                               [3 * gg.eps_gg, 33 * gg.eps_gg, 3 * gg.eps_hf, 33 * gg.eps_hf])
     assert none.p_rep == none.p and none.df1_rep == 3
     assert gg.eps_gg <= hf.eps_hf <= 1.0
 

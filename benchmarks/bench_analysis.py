@@ -25,12 +25,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _time(fn, repeat):
-    times, out = [], None
+    """(last result, wall seconds, CPU seconds of this process) over `repeat` calls.
+
+    CPU time is the steadier number on a shared machine; wall time is what a user waits."""
+    wall, cpu, out = [], [], None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
-        times.append(time.perf_counter() - t0)
-    return out, times
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return out, wall, cpu
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,13 +60,15 @@ def _run(args: argparse.Namespace, work: Path) -> int:
         else work / "data" / "bench"
     t_write = time.perf_counter() - t0
 
-    _, read_t = _time(lambda: load(study), args.repeat)
-    summary, stats_t = _time(lambda: analyze(study), args.repeat)
+    _, read_t, read_c = _time(lambda: load(study), args.repeat)
+    summary, stats_t, stats_c = _time(lambda: analyze(study), args.repeat)
     out = work / "report"
     # figures and report of the last summary, timed stage by stage by write_outputs
-    fig_t, rep_t, tab_t = [], [], []
+    fig_t, rep_t, tab_t, out_c = [], [], [], []
     for _ in range(args.repeat):
+        c0 = time.process_time()
         write_outputs(summary, out)
+        out_c.append(time.process_time() - c0)
         fig_t.append(summary.timings["figures_s"])
         rep_t.append(summary.timings["report_s"])
         tab_t.append(summary.timings["tables_s"])
@@ -70,7 +76,7 @@ def _run(args: argparse.Namespace, work: Path) -> int:
     def whole():
         s = analyze(study)
         write_outputs(s, out)
-    _, whole_t = _time(whole, args.repeat)
+    _, whole_t, whole_c = _time(whole, args.repeat)
 
     # Baseline: pingouin's two-way rm_anova (GG-corrected, sphericity) on the same cell means.
     cells = [r.data.cell_means for r in summary.results]
@@ -79,18 +85,20 @@ def _run(args: argparse.Namespace, work: Path) -> int:
         for cm in cells:
             pg.rm_anova(cm, dv="value", within=["assistance", "task"], subject="participant",
                         correction=True, effsize="np2")
-    _, base_t = _time(baseline, args.repeat)
+    _, base_t, base_c = _time(baseline, args.repeat)
 
     med = statistics.median
     n_trials = summary.aggregation.counts["included"]
-    rows = [
-        ("read_study (all sessions)", read_t),
-        ("statistics: read + aggregate + ANOVA + post-hoc", stats_t),
-        ("  baseline: pingouin rm_anova only", base_t),
-        ("CSV tables", tab_t),
-        ("figures (PNG + SVG)", fig_t),
-        ("report.md + report.html", rep_t),
-        ("whole analyze (figures included)", whole_t),
+    rows = [  # name, wall times, CPU times (None: only the wall time of the stage is known)
+        ("read_study (all sessions)", read_t, read_c),
+        ("statistics: read + aggregate + ANOVA + post-hoc", stats_t, stats_c),
+        ("  baseline: pingouin rm_anova only", base_t, base_c),
+        ("CSV tables", tab_t, None),
+        ("figures (PNG + SVG)", fig_t, None),
+        ("report.md + report.html", rep_t, None),
+        ("  outputs together (tables + figures + report)", [a + b + c for a, b, c in
+                                                           zip(tab_t, fig_t, rep_t)], out_c),
+        ("whole analyze (figures included)", whole_t, whole_c),
     ]
     result = {
         "benchmark": "analysis",
@@ -98,20 +106,22 @@ def _run(args: argparse.Namespace, work: Path) -> int:
         "config": {"participants": args.participants, "cells": 6, "repetitions": args.repetitions,
                    "trials_analysed": n_trials, "measures": len(summary.results),
                    "repeat": args.repeat, "study_written_s": round(t_write, 3)},
-        "median_s": {name.strip(): round(med(t), 4) for name, t in rows},
-        "min_s": {name.strip(): round(min(t), 4) for name, t in rows},
-        "ratio_statistics_to_pingouin": round(med(stats_t) / med(base_t), 2),
-        "ratio_whole_to_statistics": round(med(whole_t) / med(stats_t), 2),
+        "median_wall_s": {name.strip(): round(med(t), 4) for name, t, _ in rows},
+        "min_wall_s": {name.strip(): round(min(t), 4) for name, t, _ in rows},
+        "median_cpu_s": {name.strip(): round(med(c), 4) for name, _, c in rows if c},
+        "ratio_statistics_to_pingouin_cpu": round(med(stats_c) / med(base_c), 2),
+        "ratio_whole_to_statistics_cpu": round(med(whole_c) / med(stats_c), 2),
     }
     print(f"bench analysis: {args.participants} participants x 6 cells x {args.repetitions} "
           f"repetitions = {n_trials} trials, {len(summary.results)} measures, "
           f"median of {args.repeat} runs, load average {os.getloadavg()[0]:.1f}")
-    print(f"{'stage':50s} {'median s':>9s} {'min s':>9s}")
-    for name, t in rows:
-        print(f"{name:50s} {med(t):9.3f} {min(t):9.3f}")
-    print(f"statistics / pingouin baseline: {result['ratio_statistics_to_pingouin']}x "
-          f"(ours adds HF, simple effects, Tukey and Holm families, descriptives); "
-          f"whole / statistics: {result['ratio_whole_to_statistics']}x")
+    print(f"{'stage':50s} {'wall med':>9s} {'wall min':>9s} {'CPU med':>9s}")
+    for name, t, c in rows:
+        cpu = f"{med(c):9.3f}" if c else f"{'-':>9s}"
+        print(f"{name:50s} {med(t):9.3f} {min(t):9.3f} {cpu}")
+    print(f"CPU time, statistics / pingouin baseline: {result['ratio_statistics_to_pingouin_cpu']}x "
+          f"(ours adds AnovaRM + contrasts, HF, simple effects, Tukey and Holm families, "
+          f"descriptives); whole / statistics: {result['ratio_whole_to_statistics_cpu']}x")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
     if args.keep:

@@ -118,6 +118,33 @@ def _pair_sentences(ph: pd.DataFrame, method: str, alpha: float, unit: str) -> l
     return out or [f"no pair differs at alpha = {alpha:g}"]
 
 
+def methods_paragraph(summary) -> str:
+    """A ready-to-edit description of the analysis, with this study's design and choices."""
+    d, opt = summary.aggregation.design, summary.options
+    sizes = " x ".join(str(len(lv)) for lv in d.levels)
+    names = " x ".join(f"{f} ({', '.join(lv)})" for f, lv in zip(d.factors, d.levels))
+    corr = {"auto": "Where Mauchly's test indicated a violation of sphericity, degrees of freedom "
+                    "were corrected with the Greenhouse-Geisser estimate.",
+            "gg": "Degrees of freedom were corrected with the Greenhouse-Geisser estimate.",
+            "hf": "Degrees of freedom were corrected with the Huynh-Feldt estimate.",
+            "none": "No sphericity correction was applied."}[opt.correction]
+    err = ("the error term of the corresponding repeated-measures effect" if opt.posthoc_error
+           == "pooled" else "the standard error of each paired difference (df = n - 1)")
+    simple = summary.results[0].simple_factor
+    text = (f"Each participant's trials were averaged per condition (practice trials and "
+            f"aborted attempts excluded). The measures were analysed with "
+            + (f"one-way repeated-measures ANOVAs with the within-subject factor {names}. "
+               if len(d.factors) == 1 else
+               f"{sizes} repeated-measures ANOVAs with the within-subject factors {names}. ")
+            + f"{corr} "
+            f"Effect sizes are partial and generalised eta squared. Pairwise comparisons used "
+            f"Tukey's HSD with {err}")
+    if simple:
+        text += f", for the main effects with more than two levels and for {simple} within each "
+        text += "level of the other factor" + ("s" if len(d.factors) > 2 else "")
+    return text + f"; alpha = {opt.alpha:g}."
+
+
 def _descriptive_table(desc: pd.DataFrame, factors) -> pd.DataFrame:
     out = desc[list(factors)].astype(str).copy()
     for col, name in (("mean", "M"), ("sd", "SD"), ("se", "SE"), ("se_within", "SE within")):
@@ -224,6 +251,8 @@ def blocks(summary) -> list[tuple]:
             b.append(("h3", "Robustness: paired t-tests, Holm-adjusted"))
             b.append(("table", _posthoc_table(res.posthoc, "paired_t_holm")))
 
+    b.append(("h2", "Methods paragraph (to adapt for a paper)"))
+    b.append(("p", methods_paragraph(summary)))
     b.append(("h2", "Methods and choices"))
     b.append(("ul", [
         "F tests: statsmodels AnovaRM on the participant x cell means (balanced data); sums of "

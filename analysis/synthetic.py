@@ -13,6 +13,7 @@ import itertools
 import json
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +47,7 @@ class SyntheticStudy:
     noise_sd: float = 0.10
     seed: int = 0
     drop_cells: dict[str, list[dict[str, str]]] = field(default_factory=dict)  # participant -> cells
-    means: object = default_means
+    means: Callable[[dict[str, str]], dict[str, float]] = default_means
     questionnaires: bool = True
 
 

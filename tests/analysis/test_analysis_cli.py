@@ -65,6 +65,8 @@ def test_report_is_self_contained_and_says_what_was_done(report):
         assert "F(2, 56)" in text and "F(2, 16)" in text           # the paper's df note
         assert "statsmodels" in text and "scipy" in text            # versions
         assert "Mauchly" in text and "Tukey HSD (pooled error)" in text
+        assert ("3 x 2 repeated-measures ANOVAs with the within-subject factors assistance "
+                "(none, c1, c3) x task (line, semicircle)") in text
     for stem in ("fig_duration_s", "fig_mean_deviation_m", "fig_rating_intelligence"):
         assert (report / "figures" / f"{stem}.png").stat().st_size > 5000
         assert (report / "figures" / f"{stem}.svg").read_text().lstrip().startswith("<?xml")

@@ -218,6 +218,8 @@ def blocks(summary) -> list[tuple]:
         b.append(("h2", m.axis_label))
         n = len(res.data.participants)
         b.append(("p", f"n = {n} participants with every cell."))
+        if res.notes:
+            b.append(("ul", res.notes))
         if m.column in summary.figures:
             bars = ("+-1 SE (between participants)" if opt.error_bars == "se" else
                     "+-1 within-subject SE (Cousineau-Morey)")

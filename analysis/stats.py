@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -31,6 +31,7 @@ class MeasureResult:
     descriptives: pd.DataFrame
     simple_factor: str | None
     normality: dict | None = None  # Shapiro-Wilk of the ANOVA residuals: {"W", "p", "n"}
+    notes: list[str] = field(default_factory=list)   # e.g. a simple effect that was not testable
 
 
 def residual_normality(wide: pd.DataFrame) -> dict | None:
@@ -84,6 +85,7 @@ def simple_tables(wide: pd.DataFrame, design: Design, factor: str):
 
 
 def analyse(md: MeasureData, opt: Options) -> MeasureResult:
+    """ANOVA, simple effects, Tukey and Holm families and descriptives of one measure."""
     n = len(md.participants)
     if n < max(2, opt.min_participants):
         raise AnalysisError(
@@ -101,10 +103,15 @@ def analyse(md: MeasureData, opt: Options) -> MeasureResult:
             families.append((f, "main", marginal(wide, design, f)))
     simple = pick_simple_factor(design, opt.simple_factor)
     simple_rows = []
+    notes = []
     if simple is not None:
         for label, table in simple_tables(wide, design, simple):
             one = Design((simple,), (tuple(table.columns),))
-            row = rm_anova(table, one, opt.correction, opt.alpha, statsmodels=False)
+            try:
+                row = rm_anova(table, one, opt.correction, opt.alpha, statsmodels=False)
+            except AnalysisError as exc:  # one flat level must not sink the whole measure
+                notes.append(f"{simple} within {label}: not tested ({exc})")
+                continue
             row["effect"] = f"{simple} within {label}"
             row.insert(0, "kind", "simple")
             simple_rows.append(row)
@@ -123,4 +130,5 @@ def analyse(md: MeasureData, opt: Options) -> MeasureResult:
         ph_table.insert(0, "measure", md.measure.column)
         ph_table["significant"] = ph_table["p"] < opt.alpha
     anova.insert(0, "measure", md.measure.column)
-    return MeasureResult(md, anova, ph_table, descriptives(md), simple, residual_normality(wide))
+    return MeasureResult(md, anova, ph_table, descriptives(md), simple, residual_normality(wide),
+                         notes)

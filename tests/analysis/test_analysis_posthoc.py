@@ -135,3 +135,15 @@ def test_residual_normality_is_shapiro_on_the_double_centred_table():
     assert out["n"] == 30
     np.testing.assert_allclose([out["W"], out["p"]], [ref.statistic, ref.pvalue], rtol=1e-12)
     np.testing.assert_allclose(r.sum(axis=0), 0, atol=1e-9)  # cell effects removed
+
+
+def test_a_flat_simple_effect_is_noted_not_fatal():
+    levels = {"assistance": ["none", "c1", "c3"], "task": ["line", "semicircle"]}
+    d = long_data(levels, n=8, seed=4)
+    d.loc[d.task == "line", "value"] = 5.0        # e.g. a ceiling: every line trial the same
+    md = MeasureData(Measure("value", "value"), design_of(levels), d.assign(n_trials=1), excluded={})
+    res = analyse(md, Options())
+    assert set(res.anova["effect"]) >= {"assistance", "assistance within task=semicircle"}
+    assert "assistance within task=line" not in set(res.anova["effect"])
+    assert len(res.notes) == 1 and "task=line: not tested" in res.notes[0]
+    assert "assistance within task=line" not in set(res.posthoc["family"])

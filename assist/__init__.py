@@ -7,9 +7,9 @@ from .assistant import ConstraintAssistant, OracleAssistant, StepResult
 from .config import CONFIDENCES, AssistConfig
 from .kernels import Kernel
 from .kpca import MovingWindowKPCA
-from .preimage import PreImage, choose_components, fit_preimage
+from .preimage import PreImage, choose_components, fit_preimage, fit_preimages
 from .variants import DESCRIPTIONS, VARIANTS
 
 __all__ = ["AssistConfig", "ConstraintAssistant", "OracleAssistant", "StepResult", "VARIANTS",
            "DESCRIPTIONS", "CONFIDENCES", "Kernel", "MovingWindowKPCA", "PreImage",
-           "fit_preimage", "choose_components"]
+           "fit_preimage", "fit_preimages", "choose_components"]

@@ -37,7 +37,7 @@ class MovingWindowKPCA:
 
     def __init__(self, kernel: Kernel, dim: int, window: int, n_track: int, *,
                  route: str = "auto", normalize: bool = True, renorm_tol: float = 0.25,
-                 resolve_every: int | None = None, tol: float = 1e-10, oversample: int = 3,
+                 resolve_every: int | None = None, tol: float = 1e-10, oversample: int = 10,
                  max_iter: int = 30):
         if route not in ROUTES:
             raise ValueError(f"route: expected one of {ROUTES}, got {route!r}")
@@ -149,6 +149,28 @@ class MovingWindowKPCA:
             self._K_row(s)
             self._resolve(kernel=False)
 
+    def extend(self, states: np.ndarray) -> None:
+        """Push many states at once with a single exact solve at the end (a warm start
+        from a recorded trajectory). The window is the same as after pushing them one by
+        one; the normalisation is refreshed from it."""
+        S = np.asarray(states, dtype=float)
+        if S.ndim != 2 or S.shape[1] != self.dim:
+            raise ValueError(f"states: expected shape (n, {self.dim}), got {S.shape}")
+        if not np.all(np.isfinite(S)):
+            raise ValueError("states: expected finite numbers")
+        if len(S) == 0:
+            return
+        for x in S[-self.window:] if len(S) > self.window else S:
+            s = self._head
+            self._X[s] = x
+            self._n = min(self._n + 1, self.window)
+            self._head = (s + 1) % self.window
+        self.stats["pushes"] += len(S)
+        if self.normalize:
+            self._renormalise()
+        self._resolve()
+        self._dQ = np.zeros((0, 0))
+
     def _window_stats(self) -> tuple[np.ndarray, float]:
         n = max(self._n, 1)
         mean = self._sum / n
@@ -166,8 +188,9 @@ class MovingWindowKPCA:
         if self._n <= 1:
             return True
         tol = self.renorm_tol
-        return (np.linalg.norm(mean - self.center) > tol * self.scale
-                or not (1.0 / (1.0 + tol) <= sc / self.scale <= 1.0 + tol))
+        # the RBF kernel only sees differences: a moving centre changes nothing
+        moved = self.kernel.name != "rbf" and np.linalg.norm(mean - self.center) > tol * self.scale
+        return moved or not (1.0 / (1.0 + tol) <= sc / self.scale <= 1.0 + tol)
 
     def _renormalise(self) -> None:
         idx = self.order()
@@ -244,8 +267,8 @@ class MovingWindowKPCA:
         C = 0.5 * (C + C.T)
         F = C.shape[0]
         b = min(self.n_track + self.oversample, F)
-        w, V = eigh(C, subset_by_index=[F - b, F - 1])
-        self._w, self._V = np.maximum(w[::-1], 0.0), V[:, ::-1].copy()
+        w, V = np.linalg.eigh(C)  # F x F is small: the full solve beats scipy's call overhead
+        self._w, self._V = np.maximum(w[::-1][:b], 0.0), V[:, ::-1][:, :b].copy()
 
     # ----------------------------------------------------------------- gram route
     def _K_row(self, s: int) -> np.ndarray:

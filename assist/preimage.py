@@ -31,6 +31,20 @@ def fit_preimage(Z: np.ndarray, Y: np.ndarray, ridge: float) -> PreImage:
     return PreImage(W, ym - zm @ W)
 
 
+def fit_preimages(Z: np.ndarray, Y: np.ndarray, ridge: float) -> list[PreImage]:
+    """fit_preimage for every leading block Z[:, :D], D = 1..Z.shape[1], sharing the sums."""
+    zm, ym = Z.mean(0), Y.mean(0)
+    Zc, Yc = Z - zm, Y - ym
+    n = len(Z)
+    A = Zc.T @ Zc / n
+    B = Zc.T @ Yc / n
+    out = []
+    for D in range(1, Z.shape[1] + 1):
+        W = np.linalg.solve(A[:D, :D] + ridge * np.eye(D), B[:D])
+        out.append(PreImage(W, ym - zm[:D] @ W))
+    return out
+
+
 def choose_components(Z: np.ndarray, Y: np.ndarray, ridge: float, smooth: int) -> tuple[int, np.ndarray]:
     """Pick D in 1..Z.shape[1] whose pre-image of the window is closest to a smoothed window.
 
@@ -38,14 +52,14 @@ def choose_components(Z: np.ndarray, Y: np.ndarray, ridge: float, smooth: int) -
     a noise-reduced reference that needs no knowledge of the path. Too few components
     bend the pre-image away from it (bias); too many reproduce the noise. The reference is
     only compared on the interior of the window, where the average is centred.
-    Returns (D, mean distance per D).
+    Returns (D, mean distance per D); D = 0 when Z has no columns.
     """
+    if Z.shape[1] == 0:
+        return 0, np.zeros(0)
     n = len(Y)
     ref = uniform_filter1d(Y, size=min(smooth, n), axis=0, mode="nearest")
     h = min(smooth // 2, max((n - 1) // 2, 0))
     inner = slice(h, n - h) if n - 2 * h > 0 else slice(0, n)
-    errs = np.empty(Z.shape[1])
-    for D in range(1, Z.shape[1] + 1):
-        g = fit_preimage(Z[:, :D], Y, ridge)
-        errs[D - 1] = np.linalg.norm(g(Z[inner, :D]) - ref[inner], axis=1).mean()
+    errs = np.array([np.linalg.norm(g(Z[inner, :D]) - ref[inner], axis=1).mean()
+                     for D, g in enumerate(fit_preimages(Z, Y, ridge), start=1)])
     return int(np.argmin(errs)) + 1, errs

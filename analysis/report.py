@@ -307,17 +307,27 @@ def to_markdown(summary, bl) -> str:
 
 CSS = """body{font-family:system-ui,sans-serif;max-width:980px;margin:2em auto;padding:0 1em;
 color:#222;line-height:1.45}table{border-collapse:collapse;margin:.5em 0 1.2em;font-size:.9em}
-th,td{border-bottom:1px solid #ddd;padding:3px 8px;text-align:right}th{background:#f4f4f4}
-td:first-child,th:first-child{text-align:left}figure{margin:1em 0}figcaption{font-size:.85em;
-color:#555}h2{border-bottom:2px solid #0072B2;padding-bottom:2px;margin-top:2em}img{max-width:100%}"""
+th,td{border-bottom:1px solid #ddd;padding:3px 8px;text-align:left;
+font-variant-numeric:tabular-nums}th{background:#f4f4f4}figure{margin:1em 0}
+figcaption{font-size:.85em;color:#555}.toc{columns:2;font-size:.9em}
+h2{border-bottom:2px solid #0072B2;padding-bottom:2px;margin-top:2em}img{max-width:100%}"""
 
 
 def to_html(summary, bl) -> str:
     e = html.escape
     out = []
+    sections = [blk[1] for blk in bl if blk[0] == "h2"]
+    toc = ("<nav><ul class='toc'>" + "".join(f"<li><a href='#s{i}'>{e(t)}</a></li>"
+                                            for i, t in enumerate(sections)) + "</ul></nav>")
+    h2 = 0
     for blk in bl:
         kind = blk[0]
-        if kind in ("h1", "h2", "h3"):
+        if kind == "h2":
+            if h2 == 0:
+                out.append(toc)  # after the title and data line, before the first section
+            out.append(f"<h2 id='s{h2}'>{e(blk[1])}</h2>")
+            h2 += 1
+        elif kind in ("h1", "h3"):
             out.append(f"<{kind}>{e(blk[1])}</{kind}>")
         elif kind == "p":
             out.append(f"<p>{e(blk[1])}</p>")

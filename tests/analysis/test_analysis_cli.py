@@ -56,7 +56,9 @@ def test_report_is_self_contained_and_says_what_was_done(report):
     imgs = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)
     assert len(imgs) == len(list((report / "figures").glob("*.png"))) >= 3
     assert base64.b64decode(imgs[0])[:8] == b"\x89PNG\r\n\x1a\n"
-    assert not re.search(r'(src|href)="(?!data:)', page)   # nothing to fetch
+    assert not re.search(r"""(src|href)=["'](?!data:|#)""", page)   # nothing to fetch
+    anchors = re.findall(r"href='#(s\d+)'", page)
+    assert len(anchors) >= 5 and all(f"id='{a}'" in page for a in anchors)
     md = (report / "report.md").read_text()
     for text in (page, md):
         assert len(APA.findall(text)) >= 9

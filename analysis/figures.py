@@ -110,6 +110,8 @@ def save(fig, folder: Path, stem: str) -> dict[str, bytes]:
     fig.savefig(buf, format="png", dpi=150)
     png = buf.getvalue()
     (folder / f"{stem}.png").write_bytes(png)
-    fig.savefig(folder / f"{stem}.svg", format="svg")
+    # real <text> in the SVG, so labels stay editable in Inkscape/Illustrator for a paper
+    with matplotlib.rc_context({"svg.fonttype": "none"}):
+        fig.savefig(folder / f"{stem}.svg", format="svg")
     plt.close(fig)
     return {"png": png}

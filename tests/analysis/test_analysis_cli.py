@@ -117,8 +117,8 @@ def test_runs_on_sessions_written_by_the_protocol_engine(tmp_path):
     md = (out / "report.md").read_text()
     # the stand-in trial always lasts the same time: reported, not crashed on
     assert "duration_s: not analysed" in md and "do not vary within participants" in md
-    legend = (out / "figures" / "fig_mean_deviation_m.svg").read_text()
-    assert "none" in legend and "c1" in legend
+    svg = (out / "figures" / "fig_mean_deviation_m.svg").read_text()
+    assert all(f">{task}</text>" in svg for task in ("line", "arc", "semicircle"))  # by task
 
 
 def test_damaged_files_are_reported_and_the_rest_analysed(tmp_path):

@@ -8,7 +8,7 @@ next noisy state is projected, Gamma(P s), as the assistant would do with s_user
 
   (a) kernel: polynomial degree 1-5 over a grid of gamma and coef0, and RBF,
       against the mean distance of Gamma(P s) from the true path;
-  (b) horizon M against that distance, and
+  (b) horizon M against that distance (degree 3 and 2), and
   (c) against how much the inferred constraint changes from one tick to the next
       (mean movement of Gamma on the 20 newest window states);
   (d) the automatic number of components against every fixed D.
@@ -41,6 +41,7 @@ from study.tasks import get_task
 PATHS = ("line", "arc", "semicircle")
 PROBES = 20          # newest window states on which the constraint change is measured
 AUTO = "auto"
+HORIZON_DEGREES = (3, 2)   # (b, c): the paper's degree 3, and degree 2 (best in (a) here)
 
 
 @dataclass(frozen=True)
@@ -154,10 +155,10 @@ def run_sweep(grid: Grid, *, noise_m: float = 0.005, step_m: float = 0.08 * 0.7 
     import pandas as pd
     from tqdm import tqdm
 
-    default = Kernel("poly", 3, 1.0, 1.0)
     jobs = [("kernel", p, kern, grid.kernel_window, s)
             for p in PATHS for kern in _kernels(grid) for s in grid.seeds]
-    jobs += [("horizon", p, default, M, s) for p in PATHS for M in grid.windows for s in grid.seeds]
+    jobs += [("horizon", p, Kernel("poly", d, 1.0, 1.0), M, s)
+             for d in HORIZON_DEGREES for p in PATHS for M in grid.windows for s in grid.seeds]
     dists = {p: _PathDistance(p) for p in PATHS}
     rows = []
     with (threadpool_limits(1) if threadpool_limits else contextlib.nullcontext()):
@@ -198,7 +199,7 @@ def summarise(df):
     families = kernels.groupby("family")[["worst_auto", "mean_auto", "worst_bestD", "mean_bestD"]] \
         .median().sort_values("worst_auto")
     hor = df[df.part == "horizon"]
-    horizon = hor.groupby(["path", "window", "components"], as_index=False)[["ratio", "change_m"]].mean()
+    horizon = hor.groupby(["degree", "path", "window", "components"], as_index=False)[["ratio", "change_m"]].mean()
     return kernels, families, horizon
 
 
@@ -218,17 +219,17 @@ def format_tables(df) -> str:
     for fam, r in families.iterrows():
         w(f"{fam:8s} {r.worst_auto:12.3f} {r.mean_auto:11.3f} {r.worst_bestD:13.3f} {r.mean_bestD:12.3f}")
     w("")
-    w("(b, c) horizon M, poly3 g=1 c=1: ratio and constraint change per tick (mm), automatic D")
-    hdr = f"{'M':>5s} " + " ".join(f"{p[:5]:>6s} {'chg':>6s}" for p in PATHS)
-    w(hdr)
-    a = horizon[horizon.components == AUTO]
-    for M in sorted(a.window.unique()):
-        cells = []
-        for p in PATHS:
-            r = a[(a.window == M) & (a.path == p)].iloc[0]
-            cells.append(f"{r.ratio:6.3f} {1e3 * r.change_m:6.2f}")
-        w(f"{int(M):5d} " + " ".join(cells))
-    w("")
+    for deg in sorted(horizon.degree.unique(), reverse=True):
+        w(f"(b, c) horizon M, poly{deg} g=1 c=1: ratio and constraint change per tick (mm), automatic D")
+        w(f"{'M':>5s} " + " ".join(f"{p[:5]:>6s} {'chg':>6s}" for p in PATHS))
+        a = horizon[(horizon.components == AUTO) & (horizon.degree == deg)]
+        for M in sorted(a.window.unique()):
+            cells = []
+            for p in PATHS:
+                r = a[(a.window == M) & (a.path == p)].iloc[0]
+                cells.append(f"{r.ratio:6.3f} {1e3 * r.change_m:6.2f}")
+            w(f"{int(M):5d} " + " ".join(cells))
+        w("")
     sel = df[(df.part == "kernel") & (df.kernel == "poly") & (df.degree == 3) & (df.gamma == 1.0)
              & (df.coef0 == 1.0)]
     if len(sel):
@@ -278,21 +279,22 @@ def write_figures(df, out: Path) -> list[Path]:
     for tag, col, ylabel, scale in [("b", "ratio", "error ratio", 1.0),
                                     ("c", "change_m", "constraint change per tick (mm)", 1e3)]:
         fig, ax = plt.subplots(figsize=(5.5, 3.8))
-        for p in PATHS:
-            h = horizon[(horizon.path == p) & (horizon.components == AUTO)]
-            ax.plot(h.window, scale * h[col], marker="o", label=p)
+        for deg, ls in zip(sorted(horizon.degree.unique(), reverse=True), ("-", "--", ":")):
+            for i, p in enumerate(PATHS):
+                h = horizon[(horizon.path == p) & (horizon.components == AUTO) & (horizon.degree == deg)]
+                ax.plot(h.window, scale * h[col], marker="o", ls=ls, color=f"C{i}", label=f"{p}, poly{deg}")
         _m_axis(ax, horizon.window.unique())
         ax.set_yscale("log")
         ax.set_ylabel(ylabel)
-        ax.legend()
-        ax.set_title(f"({tag}) horizon, poly3, automatic D")
+        ax.legend(fontsize=7)
+        ax.set_title(f"({tag}) horizon, automatic D")
         fig.tight_layout()
         paths.append(out / f"fig3{tag}_horizon_{'error' if tag == 'b' else 'change'}.png")
         fig.savefig(paths[-1], dpi=120)
         plt.close(fig)
     # (d) components
     fig, ax = plt.subplots(figsize=(6, 3.8))
-    sel = horizon
+    sel = horizon[horizon.degree == 3]
     for p in PATHS:
         h = sel[sel.path == p]
         fixed = h[h.components != AUTO].groupby("window").ratio.min()
@@ -303,7 +305,7 @@ def write_figures(df, out: Path) -> list[Path]:
     ax.set_yscale("log")
     ax.set_ylabel("error ratio")
     ax.legend(fontsize=7)
-    ax.set_title("(d) automatic D against the best fixed D per path")
+    ax.set_title("(d) poly3: automatic D against the best fixed D per path")
     fig.tight_layout()
     paths.append(out / "fig3d_components.png")
     fig.savefig(paths[-1], dpi=120)

@@ -28,8 +28,8 @@ def ratio(df, **sel):
 
 
 def test_rows_cover_the_grid(df):
-    # kernel part: 3 paths x 3 kernels x (6 fixed D + auto); horizon part: 3 x 2 x 7
-    assert len(df) == 3 * 3 * 7 + 3 * 2 * 7
+    # kernel part: 3 paths x 3 kernels x (6 fixed D + auto); horizon: 2 degrees x 3 x 2 x 7
+    assert len(df) == 3 * 3 * 7 + 2 * 3 * 2 * 7
     assert set(df.components) == {"1", "2", "3", "4", "5", "6", AUTO}
     assert (df.raw_error_m > 0).all() and np.isfinite(df.ratio).all()
     # noise std 5 mm in 2-D: the raw distance to the path is about 0.8 sigma
@@ -48,7 +48,7 @@ def test_the_known_good_kernel_beats_a_bad_one(df):
 
 
 def test_a_longer_horizon_is_more_accurate_and_steadier(df):
-    h = df[(df.part == "horizon") & (df.components == AUTO)]
+    h = df[(df.part == "horizon") & (df.components == AUTO) & (df.degree == 3)]
     for p in ("line", "arc"):
         assert ratio(h, path=p, window=150) < ratio(h, path=p, window=30)
     for p in ("line", "arc", "semicircle"):

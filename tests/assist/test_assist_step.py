@@ -132,13 +132,19 @@ def test_reset_forgets_the_window():
     assert r.confidence == 0.0 and r.diagnostics["window_fill"] == pytest.approx(1 / 30)
 
 
-def test_projection_denoises_toward_the_path():
-    P = path("arc", 4000) + 0.3
-    X = noisy_trace("arc", 600, noise=0.004)
-    res = run(ConstraintAssistant(AssistConfig(window=150, components=3), 2), X)[150:]
+@pytest.mark.parametrize("kind, components, bound", [
+    ("line", 3, 0.6), ("arc", 3, 0.6), ("semicircle", 3, 0.9),
+    ("line", "auto", 0.6), ("arc", "auto", 0.6), ("semicircle", "auto", 0.95),
+])
+def test_projection_denoises_toward_the_path(kind, components, bound):
+    """Gamma(P s_user) is closer to the true path than s_user (measured: 0.41, 0.33, 0.70
+    at D = 3 and 0.41, 0.33, 0.85 with automatic D)."""
+    P = path(kind, 4000) + 0.3
+    X = noisy_trace(kind, 600, noise=0.004)
+    res = run(ConstraintAssistant(AssistConfig(window=150, components=components), 2), X)[150:]
     proj = np.array([r.projection for r in res])
     ratio = distance_to(P, proj).mean() / distance_to(P, X[151:]).mean()
-    assert ratio < 0.7
+    assert ratio < bound
 
 
 def test_max_confidence_caps_c():

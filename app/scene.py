@@ -183,10 +183,11 @@ class TaskOverlay:
 
 
 def look_camera(center, plane_axes_world, distance: float = 1.1, elevation_deg: float = 50.0,
-                base=(0.0, 0.0, 0.0)):
+                azimuth_deg: float = 0.0, base=(0.0, 0.0, 0.0)):
     """A camera for a task plane: behind the plane's first 'down' direction, raised by
-    `elevation_deg` over it, so the second task axis reads as 'away' on screen.
-    Returns (position, look_at, world_up, cam_right, cam_up)."""
+    `elevation_deg` over it, so the second task axis reads as 'away' on screen;
+    `azimuth_deg` turns the camera about the vertical through the centre (so the
+    arm does not hide the path). Returns (position, look_at, world_up, cam_right, cam_up)."""
     c = np.asarray(center, dtype=float)
     e0, e1 = (np.asarray(v, dtype=float) for v in plane_axes_world)
     n = np.cross(e0, e1)
@@ -201,6 +202,9 @@ def look_camera(center, plane_axes_world, distance: float = 1.1, elevation_deg: 
         pos = c + distance * (np.cos(el) * -e1 + np.sin(el) * n)
     else:                                     # head-on, a little from above
         pos = c + distance * n + 0.15 * distance * world_up
+    a = np.radians(azimuth_deg)
+    rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    pos = c + rz @ (pos - c)
     fwd = (c - pos) / np.linalg.norm(c - pos)
     right = np.cross(fwd, world_up)
     right /= np.linalg.norm(right)

@@ -119,8 +119,9 @@ class SessionServer:
 
         self.viser = viser.ViserServer(host=host, port=viewer_port if viewer_port is not None else (port + 1 if port else 0),
                                        verbose=False)
-        self.viser.gui.configure_theme(show_logo=False, show_share_button=False, dark_mode=True)
+        self.viser.gui.configure_theme(show_logo=False, show_share_button=False)
         self.viser.gui.main_panel.minimize()     # participants need no viewer controls
+        self.viser.on_client_connect(self._aim)  # every viewer starts at the task's camera
         self.web = WebEndpoint(host, port, self._on_open, self._on_message, self._on_close, token=token)
         self.flow = Flow(session, time.monotonic, self._start_trial)
         session.subscribe(self._on_event)
@@ -179,7 +180,8 @@ class SessionServer:
         self.overlay = TaskOverlay(self.viser, world)
         axes = task.frame.axes.T                     # (dim, 3)
         center = world.mean(axis=0)
-        pos, look, up, right, cup = look_camera(center, axes[:2], distance=1.3, elevation_deg=62.0)
+        pos, look, up, right, cup = look_camera(center, axes[:2], distance=1.05, elevation_deg=58.0,
+                                               azimuth_deg=30.0)
         m2 = screen_mapping(axes[:2], right, cup)
         mapping = np.zeros((task.dim, task.dim))
         mapping[:2, :2] = m2
@@ -408,7 +410,9 @@ class SessionServer:
             if name == "pause":
                 if self.session.state != State.PAUSED:
                     self.flow.pause("experimenter")
-                    self.pause_reason = "experimenter"
+                elif self.pause_reason != "experimenter":   # already fault-paused: now it stays
+                    self.session.log("pause_taken_over", reason="experimenter", was=self.pause_reason)
+                self.pause_reason = "experimenter"
             elif name == "resume":
                 if self.session.state == State.PAUSED:
                     self.flow.resume()

@@ -62,6 +62,15 @@ def console_browser(playwright):
     b.close()
 
 
+@pytest.fixture(autouse=True)
+def close_pages(browser, console_browser):
+    """Pages left open keep their viewers rendering and slow the next test down."""
+    yield
+    for b in (browser, console_browser):
+        for ctx in b.contexts:
+            ctx.close()
+
+
 @pytest.fixture
 def live(protocol_writer, tmp_path):
     servers = []
@@ -77,14 +86,14 @@ def live(protocol_writer, tmp_path):
         s.stop()
 
 
-def wait_for(fn, timeout=15.0, what="condition"):
+def wait_for(fn, timeout=15.0, what="condition", detail=None):
     t0 = time.time()
     while time.time() - t0 < timeout:
         v = fn()
         if v:
             return v
         time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}" + (f": {detail()}" if detail else ""))
 
 
 def screen(page) -> str:
@@ -101,6 +110,25 @@ def pad_press(page):
     time.sleep(0.12)
     page.evaluate("window.__setPad([0, 0], false)")
     time.sleep(0.12)
+
+
+def selected(page):
+    loc = page.locator(".choice.selected")
+    return int(loc.inner_text()) if loc.count() else None
+
+
+def pad_choose(page, target):
+    """Nudge the stick left/right, one step at a time, until `target` is selected."""
+    for _ in range(12):
+        now = selected(page)
+        if now == target:
+            return
+        x = 0.9 if now is None or now < target else -0.9
+        page.evaluate(f"window.__setPad([{x}, 0], false)")
+        wait_for(lambda: selected(page) != now, what="the selection to move")
+        page.evaluate("window.__setPad([0, 0], false)")
+        time.sleep(0.2)
+    raise AssertionError(f"could not select {target}")
 
 
 def open_participant(browser, srv, gamepad: bool):
@@ -130,7 +158,16 @@ def events(srv):
 
 def moved(ts):
     active = ts["paused"] == 0
-    return ts["s_0"][active][-1] - ts["s_0"][active][0], ts["s_1"][active][-1] - ts["s_1"][active][0]
+    return np.array([ts["s_0"][active][-1] - ts["s_0"][active][0],
+                     ts["s_1"][active][-1] - ts["s_1"][active][0]])
+
+
+def assert_along(d, expected, min_m=0.05):
+    """The arm moved at least min_m, within 10 degrees of the expected direction."""
+    e = np.asarray(expected, float) / np.linalg.norm(expected)
+    assert np.linalg.norm(d) > min_m, f"moved only {d} m"
+    cos = d @ e / np.linalg.norm(d)
+    assert cos > np.cos(np.radians(10)), f"moved {d}, expected along {e}"
 
 
 def save_shot(page, name):
@@ -158,11 +195,7 @@ def test_gamepad_completes_practice_and_a_rated_trial(browser, live):
     wait_screen(page, srv, "rating", timeout=20)
     page.evaluate("window.__setPad([0, 0], false)")
     time.sleep(0.15)
-    for _ in range(2):                                  # first push selects 4, the second 5
-        page.evaluate("window.__setPad([0.9, 0], false)")
-        time.sleep(0.15)
-        page.evaluate("window.__setPad([0, 0], false)")
-        time.sleep(0.15)
+    pad_choose(page, 5)                                 # stick right: 4 first, then 5
     assert page.locator(".choice.selected").inner_text() == "5"
     save_shot(page, "participant_rating.png")
     pad_press(page)
@@ -171,12 +204,14 @@ def test_gamepad_completes_practice_and_a_rated_trial(browser, live):
     rows = trials(srv)
     assert [(r["block"], r["status"]) for r in rows] == [("practice", "timeout"), ("main", "timeout")]
     assert rows[1]["rating_intelligence"] == "5" and rows[0]["rating_intelligence"] == ""
-    dx, dy = moved(ticks(srv, 0))          # practice: stick up -> task +y (away)
-    assert dy > 0.05 and abs(dx) < 0.3 * dy
+    # the camera-relative mapping: stick up = away on screen, right = right on screen
+    up, right = srv.channel.mapping @ [0, 1], srv.channel.mapping @ [1, 0]
+    assert up[1] > 0.7 and right[0] > 0.7     # task y is away, task x is right (study.tasks)
+    assert_along(moved(ticks(srv, 0)), up)
     ts = ticks(srv, 1)
-    dx, dy = moved(ts)                     # main: stick right -> task +x (right)
-    assert dx > 0.1 and abs(dy) < 0.3 * dx
-    assert np.median(ts["u_0"][ts["paused"] == 0]) == pytest.approx(1.0, abs=0.05)
+    assert_along(moved(ts), right, min_m=0.1)
+    speed = np.hypot(ts["u_0"], ts["u_1"])[ts["paused"] == 0]
+    assert np.median(speed) == pytest.approx(1.0, abs=0.05)      # full tilt = full speed
     assert srv.session.state == State.DONE
 
 
@@ -202,10 +237,9 @@ def test_keyboard_completes_practice_and_a_clicked_rating(browser, live):
 
     rows = trials(srv)
     assert rows[1]["rating_intelligence"] == "3"
-    dx, dy = moved(ticks(srv, 0))
-    assert dx < -0.05 and abs(dy) < 0.3 * abs(dx)       # left arrow -> task -x
-    dx, dy = moved(ticks(srv, 1))
-    assert dx > 0.1 and abs(dy) < 0.3 * dx
+    right = srv.channel.mapping @ [1, 0]
+    assert_along(moved(ticks(srv, 0)), -right)           # left arrow
+    assert_along(moved(ticks(srv, 1)), right, min_m=0.1)
     assert page.locator("#source").inner_text() == "no input"   # keys released
 
 
@@ -226,8 +260,9 @@ def test_experimenter_pause_stops_the_arm_and_resume_continues(browser, console_
     wait_for(lambda: "trial" in console.locator("#scr").inner_text(), what="console shows the trial")
     time.sleep(0.5)
     console.locator("#pause").click()
-    wait_for(lambda: srv.session.state == State.PAUSED, what="paused")
-    wait_for(lambda: "experimenter" in (page.locator("#banner").inner_text() or ""), what="pause banner")
+    wait_for(lambda: srv.session.state == State.PAUSED, what="paused", detail=lambda: list(srv._events)[-6:])
+    wait_for(lambda: "experimenter" in (page.locator("#banner").inner_text() or ""),
+             what=f"pause banner (shown: {page.locator('#banner').inner_text()!r})")
     time.sleep(1.0)
     console.locator("#resume").click()
     wait_for(lambda: srv.session.state == State.RUNNING, what="resumed")
@@ -335,8 +370,8 @@ def test_second_tab_is_an_observer_and_viewer_renders(browser, live):
     assert srv.flow.kind == "consent"
     assert srv.channel.stats.not_controller > 0          # its input reached the server and was refused
     # the embedded viser viewer connected and draws into a canvas (catches viser changes)
-    wait_for(lambda: len(srv.viser.get_clients()) >= 1, what="viewer connected to viser")
+    wait_for(lambda: len(srv.viser.get_clients()) >= 1, timeout=40, what="viewer connected to viser")
     frame = wait_for(lambda: next((f for f in page.frames if f is not page.main_frame), None), what="frame")
-    wait_for(lambda: frame.locator("canvas").count() >= 1, what="viewer canvas")
+    wait_for(lambda: frame.locator("canvas").count() >= 1, timeout=40, what="viewer canvas")
     page.keyboard.press("Enter")
     wait_screen(page, srv, "instructions")

@@ -131,7 +131,8 @@ class MovingWindowKPCA:
         self._head = (s + 1) % self.window
         self.stats["pushes"] += 1
         self._since_resolve += 1
-        if self._n <= _EXACT_BELOW or self._since_resolve >= self.resolve_every:
+        small = max(_EXACT_BELOW, 2 * (self.n_track + self.oversample))
+        if self._n <= small or self._since_resolve >= self.resolve_every:
             if self._needs_renorm():
                 self._renormalise()
             self._resolve()
@@ -250,8 +251,8 @@ class MovingWindowKPCA:
         self._rayleigh_ritz(Q, self._gmul(Q), extra, b)
 
     # ----------------------------------------------------------------- explicit route
-    def _push_explicit(self, s: int, replaced: bool | np.ndarray | None) -> None:
-        if replaced is not None:
+    def _push_explicit(self, s: int, old: np.ndarray | None) -> None:
+        if old is not None:  # the slot held the dropped state: remove its features
             p_old = self._Phi[s]
             self._s1 -= p_old
             self._S2 -= np.outer(p_old, p_old)
@@ -278,9 +279,7 @@ class MovingWindowKPCA:
         Zall = self.normalised(self._X[:m])
         row = self.kernel(z, Zall)[0]
         grew = self._n > len(self._r)
-        delta = row - (0.0 if grew else self._K[s, :m])
-        if grew:
-            delta[s] = row[s]
+        delta = row - self._K[s, :m] if not grew else row
         self._K[s, :m] = row
         self._K[:m, s] = row
         if grew:  # the window grew by one: mean over one more column

@@ -70,7 +70,7 @@ def test_hundreds_of_pushes_match_exact(kind, route, kernel, dim):
             check_against_exact(k, X[max(0, i - 8): i + 1], 3)
     # exact solves only while the window is tiny, plus (explicit route) at renormalisations
     extra = k.stats["renormalisations"] if route == "explicit" else 0
-    assert k.stats["resolves"] <= 24 + extra
+    assert k.stats["resolves"] <= max(24, 2 * (k.n_track + k.oversample)) + extra
     assert k.stats["guard_resolves"] == 0
 
 
@@ -191,7 +191,7 @@ def test_scheduled_resolve_and_renormalisation(route):
     k = MovingWindowKPCA(POLY, 2, 50, 3, route=route, resolve_every=100)
     for x in X:
         k.push(x)
-    assert k.stats["resolves"] >= (500 - 24) // 100
+    assert k.stats["resolves"] >= (500 - 26) // 100
     # the frozen normalisation follows the window within the tolerance
     mean = k.states.mean(0)
     spread = np.sqrt(((k.states - mean) ** 2).sum(1).mean())

@@ -523,9 +523,9 @@ class SessionServer:
             if p.role != "participant":
                 continue
             role = "controller" if p is self.controller else "observer"
-            self.web.send(p, {**participant, "role": role})
+            self.web.send(p, {**participant, "role": role}, latest_only=True)
         if console is not None:
-            self.web.broadcast("console", console)
+            self.web.broadcast("console", console, latest_only=True)
 
     def _screen_states(self, console: bool):
         """Control thread: the participant's screen and (sometimes) the console's view."""

@@ -153,32 +153,55 @@ class WebEndpoint:
             import traceback
             traceback.print_exception(exc)
 
-    def send(self, peer: Peer, obj: dict) -> None:
-        """Thread-safe: queue one JSON message to one peer."""
-        self._post([peer], json.dumps(obj, separators=(",", ":"), allow_nan=False))
+    def send(self, peer: Peer, obj: dict, latest_only: bool = False) -> None:
+        """Thread-safe: queue one JSON message to one peer (latest_only: may be
+        replaced by a newer one before it goes out)."""
+        self._post([peer], json.dumps(obj, separators=(",", ":"), allow_nan=False), latest_only)
 
-    def broadcast(self, role: str, obj: dict) -> None:
+    def broadcast(self, role: str, obj: dict, latest_only: bool = False) -> None:
         """Thread-safe: queue one JSON message to every peer of `role`."""
         peers = [p for p in list(self.peers.values()) if p.role == role]
         if peers:
-            self._post(peers, json.dumps(obj, separators=(",", ":"), allow_nan=False))
+            self._post(peers, json.dumps(obj, separators=(",", ":"), allow_nan=False), latest_only)
 
-    def _post(self, peers, text: str) -> None:
+    def _post(self, peers, text: str, latest_only: bool = False) -> None:
         if self._loop is None or self._loop.is_closed():
             return
+
         def go():
             for p in peers:
                 if p.id in self.peers:
-                    self.bytes_sent += len(text)
-                    asyncio.ensure_future(self._send_one(p, text))
+                    self._enqueue(p, text, latest_only)
         try:
             self._loop.call_soon_threadsafe(go)
         except RuntimeError:
             pass  # loop shutting down
 
-    @staticmethod
-    async def _send_one(p: Peer, text: str) -> None:
+    def _enqueue(self, p: Peer, text: str, latest_only: bool) -> None:
+        """One send in flight per peer. Screen states keep only the newest, so a
+        stalled tab costs one message of memory, not a growing backlog."""
+        q = p.meta.setdefault("queue", [])
+        if latest_only:
+            p.meta["latest"] = text
+        else:
+            q.append(text)
+        if not p.meta.get("busy"):
+            p.meta["busy"] = True
+            asyncio.ensure_future(self._drain(p))
+
+    async def _drain(self, p: Peer) -> None:
+        q = p.meta["queue"]
         try:
-            await p.conn.send(text)
+            while p.id in self.peers:
+                if q:
+                    text = q.pop(0)
+                elif p.meta.get("latest") is not None:
+                    text, p.meta["latest"] = p.meta["latest"], None
+                else:
+                    break
+                self.bytes_sent += len(text)
+                await p.conn.send(text)
         except websockets.exceptions.ConnectionClosed:
             pass
+        finally:
+            p.meta["busy"] = False

@@ -66,6 +66,17 @@ class _Window:
         ds = (self.s[idx[-1]] - self.s[idx[0]]) / max(self.n - 1, 1)
         return du, ds
 
+    def recent_direction(self, min_motion: float) -> np.ndarray:
+        """Direction of the recent motion: newest entry minus the one M/10 entries back.
+
+        delta_s spans the whole window, which on a curve is the chord, not the heading.
+        Falls back to delta_s when the robot has barely moved lately.
+        """
+        idx = self.order()
+        k = min(max(1, self.size // 10), self.n - 1)
+        d = self.s[idx[-1]] - self.s[idx[-1 - k]] if k > 0 else np.zeros(self.dim)
+        return d if np.linalg.norm(d) > min_motion * k else self.deltas()[1]
+
 
 def _blend(s_user, projection, c, normal_only, direction):
     """s_R = s_user + c (Gamma - s_user), optionally only the part normal to `direction`."""
@@ -131,7 +142,8 @@ class ConstraintAssistant:
         if not np.all(np.isfinite(proj)):
             proj = su.copy()
         c = float(min(max(c, 0.0), cfg.max_confidence))
-        target = _blend(su, proj, c, cfg.normal_only, ds)
+        heading = self.window.recent_direction(cfg.min_motion) if cfg.normal_only else ds
+        target = _blend(su, proj, c, cfg.normal_only, heading)
         eig = k.eigenvalues
         for i in range(self._n_eig):
             diag[f"eig_{i}"] = float(eig[i]) if i < len(eig) else NAN

@@ -156,13 +156,14 @@ def test_max_confidence_caps_c():
     np.testing.assert_allclose(capped.projection, free.projection)
 
 
-def test_normal_only_removes_the_along_motion_part():
-    X = noisy_trace("line", 200)
+@pytest.mark.parametrize("kind", ["line", "semicircle"])
+def test_normal_only_removes_the_along_motion_part(kind):
+    X = noisy_trace(kind, 200)
     full = run(ConstraintAssistant(AssistConfig(window=50), 2), X)
     normal = run(ConstraintAssistant(AssistConfig(window=50, normal_only=True), 2), X)
     along_parts = []
     for j in range(150, 199):  # result j: s = X[j], s_user = X[j + 1], window X[j-49..j]
-        along = X[j] - X[j - 49]  # the window's motion direction (delta_s)
+        along = X[j] - X[j - 5]  # the recent motion: newest entry minus the one M/10 back
         t = along / np.linalg.norm(along)
         corr_full, corr_norm = full[j].target - X[j + 1], normal[j].target - X[j + 1]
         assert abs(corr_norm @ t) < 1e-12

@@ -168,3 +168,93 @@ def point_mass_trial(task, assistant, params: OperatorParams, seed: int = 0, con
             "max_deviation_m": float(np.max(devs)) if devs else 0.0,
             "duration_s": t, "mean_confidence": float(np.mean(cs)) if cs else 0.0,
             "goal_reached": done or task.done(s)}
+
+
+# The point-mass comparison reported in docs/piloting.md: label -> assistance table
+# (keys of a protocol's [assistance]; confidence "oracle" blends toward the true path).
+COMPARISON = {
+    "oracle c=0.6 normal-only": dict(confidence="oracle", fixed_confidence=0.6, normal_only=True),
+    "oracle c=0.1 normal-only": dict(confidence="oracle", fixed_confidence=0.1, normal_only=True),
+    "paper M=150": dict(variant="paper", window=150, gamma1=2.0),
+    "capped M=150": dict(variant="capped", window=150, gamma1=2.0),
+    "normal M=150": dict(variant="normal", window=150, gamma1=2.0),
+    "auto_d M=150": dict(variant="auto_d", window=150, gamma1=2.0),
+    "spaced M=150": dict(variant="spaced", window=150, gamma1=2.0),
+    "remedies M=60 4 mm": dict(variant="remedies", window=60, spacing_m=0.004, gamma1=2.0),
+    "remedies M=40 2 mm": dict(variant="remedies", window=40, spacing_m=0.002, gamma1=2.0),
+    "cap 0.5 normal auto-D M=40": dict(variant="paper", window=40, gamma1=2.0, max_confidence=0.5,
+                                       normal_only=True, components="auto"),
+    "cap 0.5 normal auto-D M=80": dict(variant="paper", window=80, gamma1=2.0, max_confidence=0.5,
+                                       normal_only=True, components="auto"),
+    "cap 0.2 normal auto-D M=40": dict(variant="paper", window=40, gamma1=2.0, max_confidence=0.2,
+                                       normal_only=True, components="auto"),
+}
+
+
+def make_assistant(assistance: dict | None, task):
+    """An assistant from an [assistance] table (None or confidence "none": unassisted)."""
+    from assist import AssistConfig, ConstraintAssistant, OracleAssistant  # noqa: PLC0415
+    a = dict(assistance or {})
+    conf = a.get("confidence", "c1")
+    if not assistance or conf == "none":
+        return None
+    if conf == "oracle":
+        a["confidence"] = "fixed"
+        return OracleAssistant(lambda s: task.closest(s)[:2], AssistConfig.from_dict(a), task.dim)
+    return ConstraintAssistant(AssistConfig.from_dict(a), task.dim)
+
+
+def compare_point_mass(configs: dict, tasks=("line", "arc", "semicircle"), people: int = 12, seed: int = 0,
+                       control_hz: float = CONTROL_HZ) -> list[dict]:
+    """Mean deviation/time of each config against none, the same people on the same tasks."""
+    persons = [SimulatedParticipant(i, seed).params for i in range(people)]
+
+    def run(assistance):
+        out = {}
+        for name in tasks:
+            task = get_task(name)
+            rs = [point_mass_trial(task, make_assistant(assistance, task), p, seed=1000 + i, control_hz=control_hz)
+                  for i, p in enumerate(persons)]
+            out[name] = {k: float(np.mean([r[k] for r in rs])) for k in
+                         ("mean_deviation_m", "duration_s", "mean_confidence")}
+        return out
+
+    base = run(None)
+    rows = [{"label": "none", "assistance": {}, **{t: {**base[t], "ratio": 1.0} for t in tasks}}]
+    for label, assistance in configs.items():
+        r = run(assistance)
+        rows.append({"label": label, "assistance": assistance,
+                     **{t: {**r[t], "ratio": r[t]["mean_deviation_m"] / base[t]["mean_deviation_m"]}
+                        for t in tasks}})
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import json
+
+    p = argparse.ArgumentParser(prog="python -m app.pilot",
+                                description="Point-mass closed-loop comparison of assistance variants")
+    p.add_argument("--only", nargs="+", metavar="LABEL", help=f"subset of: {', '.join(COMPARISON)}")
+    p.add_argument("--people", type=int, default=12)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--hz", type=float, default=CONTROL_HZ)
+    p.add_argument("--json", help="write the rows as JSON")
+    a = p.parse_args(argv)
+    unknown = sorted(set(a.only or []) - set(COMPARISON))
+    if unknown:
+        p.error(f"--only: unknown label(s) {unknown}")
+    configs = {k: v for k, v in COMPARISON.items() if not a.only or k in a.only}
+    rows = compare_point_mass(configs, people=a.people, seed=a.seed, control_hz=a.hz)
+    tasks = [k for k in rows[0] if k not in ("label", "assistance")]
+    print(f"{'variant':30s} " + " ".join(f"{t:>18s}" for t in tasks) + "   (deviation / none, mean c)")
+    for r in rows:
+        print(f"{r['label']:30s} " + " ".join(f"{r[t]['ratio']:9.3f} c={r[t]['mean_confidence']:.2f}" for t in tasks))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(rows, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

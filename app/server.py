@@ -80,12 +80,13 @@ class SessionServer:
     def __init__(self, session: Session, *, host: str = "127.0.0.1", port: int = 8080,
                  viewer_port: int | None = None, rate_hz: float = 60.0, render_hz: float = 45.0,
                  token: str | None = None, robot=None, verbose: bool = True,
-                 viewer_websocket: str | None = None):
+                 viewer_websocket: str | None = None, viewer_url: str | None = None):
         self.session = session
         self.protocol = session.protocol
         self.rate_hz, self.render_hz = float(rate_hz), float(render_hz)
         self.verbose = verbose
         self.viewer_websocket = viewer_websocket
+        self.viewer_url = viewer_url
         ctl = self.protocol.model.control
         self.channel = InputChannel(deadzone=ctl.deadzone, sensitivity=ctl.sensitivity)
         self.robot = robot
@@ -180,8 +181,10 @@ class SessionServer:
         self.overlay = TaskOverlay(self.viser, world)
         axes = task.frame.axes.T                     # (dim, 3)
         center = world.mean(axis=0)
-        pos, look, up, right, cup = look_camera(center, axes[:2], distance=1.05, elevation_deg=58.0,
-                                               azimuth_deg=30.0)
+        # From across the table, facing the robot: the arm is behind the workspace and
+        # never hides the cup or the path (seen from behind the robot it does).
+        pos, look, up, right, cup = look_camera(center, axes[:2], distance=0.9, elevation_deg=55.0,
+                                               azimuth_deg=180.0)
         m2 = screen_mapping(axes[:2], right, cup)
         mapping = np.zeros((task.dim, task.dim))
         mapping[:2, :2] = m2
@@ -215,7 +218,8 @@ class SessionServer:
     # ---- browser callbacks (web thread) ---------------------------------------------
     def _config(self) -> dict:
         return {"send_hz": 60, "deadzone": self.channel.deadzone, "dim": self.task.dim if self.task else 2,
-                "viewer": {"port": self.viser.get_port(), "websocket": self.viewer_websocket}}
+                "viewer": {"port": self.viser.get_port(), "websocket": self.viewer_websocket,
+                           "url": self.viewer_url}}
 
     def _on_open(self, peer: Peer) -> None:
         if peer.role == "participant":

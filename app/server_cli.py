@@ -20,8 +20,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--host", default="127.0.0.1", help="interface to serve on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="participant/console page port (default 8080)")
     p.add_argument("--viewer-port", type=int, default=None, help="viser's port (default PORT+1)")
+    p.add_argument("--viewer-url", default=None,
+                   help="URL of viser's page as the browser sees it, behind a proxy (e.g. https://viewer.lab.org/)")
     p.add_argument("--viewer-websocket", default=None,
-                   help="URL the pages use for viser's socket, when behind a proxy (e.g. wss://host/viewer)")
+                   help="URL of viser's socket as the browser sees it, behind a proxy (e.g. wss://viewer.lab.org)")
     p.add_argument("--rate-hz", type=float, default=60.0, help="control rate (default 60)")
     p.add_argument("--token", default=None, help="console token (default: random, printed)")
     p.add_argument("--exit-when-done", action="store_true", help="stop when the session is complete")
@@ -58,7 +60,8 @@ def run(args) -> int:
     try:
         server = SessionServer(session, host=args.host, port=args.port, viewer_port=args.viewer_port,
                                rate_hz=args.rate_hz, token=args.token,
-                               viewer_websocket=args.viewer_websocket).start()
+                               viewer_websocket=args.viewer_websocket,
+                               viewer_url=args.viewer_url).start()
     except OSError as exc:
         session.close()
         raise SystemExit(f"serve: {exc} (is another server running? try --port)")

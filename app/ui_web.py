@@ -3,10 +3,9 @@ WebSockets that carry input in and screens out.
 
 Why our own page and socket rather than injecting a script through viser's
 internal RunJavascriptMessage: the page, its input script and its protocol
-then belong to this app and survive viser upgrades; viser's viewer (its own
-index.html, served here at /viewer/ so it is same-origin with the page) is
-embedded in an iframe and only its public Python API is used. The cost is a
-second port (viser's websocket); docs/browser.md says how to tunnel both.
+then belong to this app and survive viser upgrades; viser's viewer is embedded
+in an iframe from viser's own port and only its public Python API is used.
+The cost is a second port; docs/browser.md says how to tunnel or proxy both.
 
 Everything runs on one asyncio loop in a daemon thread; other threads talk to
 it only through `broadcast`, which is thread-safe and never blocks.
@@ -24,14 +23,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import parse_qs, urlsplit
 
-import viser
 import websockets
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
 WEB_DIR = Path(__file__).resolve().parent / "web"
-VISER_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
 STATIC = {"participant.js": "application/javascript", "console.js": "application/javascript",
           "style.css": "text/css; charset=utf-8"}
 MAX_IN_BYTES = 16 * 1024   # browser messages are tiny; anything bigger is refused
@@ -119,8 +116,6 @@ class WebEndpoint:
             if not self.token_ok(url.query):
                 return _resp(403, b"The experimenter console needs the token printed when the server started.")
             return _resp(200, (WEB_DIR / "console.html").read_bytes(), "text/html; charset=utf-8")
-        if path in ("/viewer", "/viewer/"):
-            return _resp(200, VISER_INDEX.read_bytes(), "text/html; charset=utf-8")
         if path.startswith("/static/") and path[8:] in STATIC:
             return _resp(200, (WEB_DIR / path[8:]).read_bytes(), STATIC[path[8:]])
         if path == "/favicon.ico":

@@ -25,7 +25,7 @@
     const wsProto = location.protocol === "https:" ? "wss:" : "ws:";
     const alt = { "localhost": "127.0.0.1", "127.0.0.1": "localhost" }[location.hostname] || location.hostname;
     const sock = v.websocket || `${wsProto}//${alt}:${v.port}`;
-    $("viewer").src = v.url || `${location.protocol}//${alt}:${v.port}/?websocket=${encodeURIComponent(sock)}`;
+    $("viewer").src = `${v.url || `${location.protocol}//${alt}:${v.port}/`}?websocket=${encodeURIComponent(sock)}`;
   }
   function cmd(name, extra) { if (ws && ws.readyState === 1)
     ws.send(JSON.stringify(Object.assign({ type: "command", name }, extra || {}))); }

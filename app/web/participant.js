@@ -43,14 +43,9 @@
     const alt = { "localhost": "127.0.0.1", "127.0.0.1": "localhost" }[location.hostname] || location.hostname;
     const host = v.url ? null : `${location.protocol}//${alt}:${v.port}`;
     const sock = v.websocket || `${wsProto}//${alt}:${v.port}`;
-    frame.src = v.url || `${host}/?websocket=${encodeURIComponent(sock)}${v.query ? "&" + v.query : ""}`;
+    frame.src = v.url ? `${v.url}?websocket=${encodeURIComponent(sock)}`
+                      : `${host}/?websocket=${encodeURIComponent(sock)}`;
     frame.dataset.ready = "1";
-    // same origin: keys pressed while the viewer has focus still count
-    frame.addEventListener("load", () => {
-      try { const w = frame.contentWindow;
-        w.addEventListener("keydown", onKeyDown); w.addEventListener("keyup", onKeyUp);
-      } catch (e) { /* a cross-origin viewer URL: keys on the main page only */ }
-    });
   }
 
   // ---- input --------------------------------------------------------------
@@ -178,7 +173,7 @@
     const changed = msg.screen_id !== state.screen_id;
     Object.assign(state, msg);
     if (changed) { likertSel = null; tlxIndex = 0; tlxValues = {}; navArmed = false; }
-    setClass("screen", "trial", msg.screen === "trial" && !msg.banner);
+    setClass("screen", "trial", msg.screen === "trial");   // during a trial only the banner speaks
     setText("title", msg.title);
     setText("text", msg.text);
     setText("hint", role === "observer" ? "Observer view: another window controls the robot." : msg.hint);

@@ -206,7 +206,9 @@ def test_gamepad_completes_practice_and_a_rated_trial(browser, live):
     assert rows[1]["rating_intelligence"] == "5" and rows[0]["rating_intelligence"] == ""
     # the camera-relative mapping: stick up = away on screen, right = right on screen
     up, right = srv.channel.mapping @ [0, 1], srv.channel.mapping @ [1, 0]
-    assert up[1] > 0.7 and right[0] > 0.7     # task y is away, task x is right (study.tasks)
+    pos, look, _ = srv.camera                 # 'away' = the view direction, in task coordinates
+    away = srv.task.frame.axes.T @ (np.asarray(look) - pos)
+    assert up @ away / np.linalg.norm(away) > 0.99 and abs(right @ away) < 1e-6
     assert_along(moved(ticks(srv, 0)), up)
     ts = ticks(srv, 1)
     assert_along(moved(ts), right, min_m=0.1)
@@ -277,11 +279,13 @@ def test_experimenter_pause_stops_the_arm_and_resume_continues(browser, console_
     first, last = longest_run(p)        # the experimenter's pause (a loaded machine may add short
     assert last - first > 30            # input-stale pauses); ~1 s at 60 Hz
     # once the hold settles (servo lag, a few ticks), the arm stays still while paused
-    still = ts["s_0"][first + 10:last + 1]
-    assert np.ptp(still) < 0.002
-    assert np.all(ts["u_0"][p] == 0)
-    before = ts["s_0"][first] - ts["s_0"][0]
-    after = ts["s_0"][-1] - ts["s_0"][last]
+    s = np.column_stack([ts["s_0"], ts["s_1"]])
+    still = s[first + 10:last + 1]
+    assert np.max(np.linalg.norm(still - still[0], axis=1)) < 0.002
+    assert np.all(ts["u_0"][p] == 0) and np.all(ts["u_1"][p] == 0)
+    right = srv.channel.mapping @ [1, 0]                # where 'stick right' drives, task coords
+    before = (s[first] - s[0]) @ right
+    after = (s[-1] - s[last]) @ right
     assert before > 0.02 and after > 0.02               # moved right before and after the pause
     ev = events(srv)
     kinds = [e["type"] for e in ev]

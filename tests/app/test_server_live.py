@@ -106,7 +106,9 @@ def test_fuzzed_sockets_never_stop_the_loop(server):
             ws.send(json.dumps({"type": "input", "seq": seq, "t": 1.0, "axes": [1.0, 0.0]}))
             time.sleep(0.02)
         assert srv.session.state == State.RUNNING
-        assert srv._last_rec["s_0"] > rec0["s_0"] + 0.01
+        right = srv.channel.mapping @ [1, 0]
+        moved = np.array([srv._last_rec["s_0"] - rec0["s_0"], srv._last_rec["s_1"] - rec0["s_1"]])
+        assert moved @ right > 0.01
     errors = [json.loads(l) for l in open(srv.session.path / "events.jsonl") if '"error"' in l]
     assert errors == []
 

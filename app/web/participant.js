@@ -9,7 +9,7 @@
   const state = { screen: null, screen_id: -1 };
   let ws = null, role = "connecting", config = { send_hz: 60, deadzone: 0.15 };
   let seq = 0, focused = document.hasFocus() || document.visibilityState === "visible";
-  let padTs = -1, padAxes = [0, 0], padA = false, padConnected = false;
+  let padTs = -1, padAxes = [0, 0, 0], padA = false, padConnected = false;
   const keys = new Set();
   let keyA = false, keyAEdge = false;   // edge latch: a tap shorter than one send period still counts
   let lastA = false, lastNavX = 0, navRepeatAt = 0, navArmed = false;
@@ -49,8 +49,9 @@
   }
 
   // ---- input --------------------------------------------------------------
-  const KEYMAP = { ArrowLeft: [-1, 0], KeyA: [-1, 0], ArrowRight: [1, 0], KeyD: [1, 0],
-                   ArrowUp: [0, 1], KeyW: [0, 1], ArrowDown: [0, -1], KeyS: [0, -1] };
+  const KEYMAP = { ArrowLeft: [-1, 0, 0], KeyA: [-1, 0, 0], ArrowRight: [1, 0, 0], KeyD: [1, 0, 0],
+                   ArrowUp: [0, 1, 0], KeyW: [0, 1, 0], ArrowDown: [0, -1, 0], KeyS: [0, -1, 0],
+                   KeyE: [0, 0, 1], KeyQ: [0, 0, -1] };   // Q/E: the third axis of 3-D tasks
   function onKeyDown(e) {
     if (KEYMAP[e.code]) { keys.add(e.code); e.preventDefault(); navKey(KEYMAP[e.code][0]); }
     if (e.code === "Enter" || e.code === "Space" || e.code === "NumpadEnter") {
@@ -68,30 +69,30 @@
   document.addEventListener("visibilitychange", () => {
     focused = document.visibilityState === "visible" && document.hasFocus();
   });
-  window.addEventListener("gamepaddisconnected", () => { padConnected = false; padAxes = [0, 0];
+  window.addEventListener("gamepaddisconnected", () => { padConnected = false; padAxes = [0, 0, 0];
     padA = false; padTs = -1; });
 
   function readPad() {
     const pads = navigator.getGamepads ? navigator.getGamepads() : [];
     let pad = null;
     for (const p of pads || []) if (p && p.connected) { pad = p; break; }
-    if (!pad) { padConnected = false; padAxes = [0, 0]; padA = false; return; }
+    if (!pad) { padConnected = false; padAxes = [0, 0, 0]; padA = false; return; }
     padConnected = true;
     if (pad.timestamp === padTs) return;   // nothing new since the last read
     padTs = pad.timestamp;
     const ax = pad.axes || [];
     // standard mapping: axes 0/1 = left stick, +y is down; we send +y = up/away
-    padAxes = [Number(ax[0]) || 0, -(Number(ax[1]) || 0)];
-    if (ax.length >= 4 && config.dim === 3) padAxes.push(-(Number(ax[3]) || 0));
+    // left stick x, y, then right stick y (the third axis of 3-D tasks; 2-D tasks ignore it)
+    padAxes = [Number(ax[0]) || 0, -(Number(ax[1]) || 0), -(Number(ax[3]) || 0)];
     const b = pad.buttons || [];
     padA = !!(b[0] && (b[0].pressed || b[0].value > 0.5));
   }
   function keyAxes() {
-    let x = 0, y = 0;
-    for (const k of keys) { x += KEYMAP[k][0]; y += KEYMAP[k][1]; }
-    x = Math.max(-1, Math.min(1, x)); y = Math.max(-1, Math.min(1, y));
+    let x = 0, y = 0, z = 0;
+    for (const k of keys) { x += KEYMAP[k][0]; y += KEYMAP[k][1]; z += KEYMAP[k][2]; }
+    x = Math.max(-1, Math.min(1, x)); y = Math.max(-1, Math.min(1, y)); z = Math.max(-1, Math.min(1, z));
     const r = Math.hypot(x, y);
-    return r > 1 ? [x / r, y / r] : [x, y];   // diagonals are not faster
+    return r > 1 ? [x / r, y / r, z] : [x, y, z];   // diagonals are not faster
   }
   function currentInput() {
     readPad();

@@ -218,7 +218,7 @@ def test_gamepad_completes_practice_and_a_rated_trial(browser, live):
 
 
 def test_keyboard_completes_practice_and_a_clicked_rating(browser, live):
-    srv = live()
+    srv = live(tlx=True)
     page = open_participant(browser, srv, gamepad=False)
     for kind in ("consent", "instructions", "instructions_trial", "ready"):
         wait_screen(page, srv, kind)
@@ -235,10 +235,18 @@ def test_keyboard_completes_practice_and_a_clicked_rating(browser, live):
     wait_screen(page, srv, "rating", timeout=20)
     page.keyboard.up("KeyD")
     page.locator(".choice", has_text="3").click()
+    wait_screen(page, srv, "tlx")                       # NASA-TLX, one scale per screen
+    page.keyboard.press("ArrowRight")
+    page.keyboard.press("ArrowRight")                   # mental demand 50 -> 60
+    for _ in range(6):
+        page.keyboard.press("Enter")
+        time.sleep(0.1)
     wait_screen(page, srv, "thanks")
 
     rows = trials(srv)
     assert rows[1]["rating_intelligence"] == "3"
+    assert float(rows[1]["tlx_mental"]) == 60 and float(rows[1]["tlx_frustration"]) == 50
+    assert float(rows[1]["tlx_raw"]) == pytest.approx((60 + 5 * 50) / 6)
     right = srv.channel.mapping @ [1, 0]
     assert_along(moved(ticks(srv, 0)), -right)           # left arrow
     assert_along(moved(ticks(srv, 1)), right, min_m=0.1)

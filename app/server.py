@@ -139,10 +139,14 @@ class SessionServer:
         self.web.start()
         for t in self._threads:
             t.start()
+        self._safe_log("server_started", port=self.web.port, viewer_port=self.viser.get_port(),
+                       rate_hz=self.rate_hz)
         return self
 
     def stop(self) -> None:
         self._stop.set()
+        self._safe_log("server_stopped", ticks=self.stats["ticks"], dropped_ticks=self.stats["dropped_ticks"],
+                       malformed_input=self.channel.stats.malformed)
         for t in self._threads:
             if t.is_alive() and t is not threading.current_thread():
                 t.join(3)

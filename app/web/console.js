@@ -49,7 +49,8 @@
     $("dev").textContent = m.deviation_m != null ? `${fmt(1000 * m.deviation_m, 1)} mm (mean ${fmt(1000 * (m.mean_deviation_m || 0), 1)} mm)` : "–";
     $("conf").textContent = fmt(m.confidence, 2);
     $("link").textContent = m.link || "";
-    $("inp").textContent = m.input ? `${m.input.source}, age ${fmt(m.input.age_ms, 0)} ms, u = [${(m.input.u || []).map((x) => fmt(x, 2)).join(", ")}]` : "–";
+    const age = m.input && m.input.age_ms < 1e7 ? `age ${fmt(m.input.age_ms, 0)} ms` : "nothing received yet";
+    $("inp").textContent = m.input ? `${m.input.source}, ${age}, u = [${(m.input.u || []).map((x) => fmt(x, 2)).join(", ")}]` : "–";
     for (const k of ["constraint", "ghost", "confidence"])
       if (m.overlays && document.activeElement !== $(`ov_${k}`)) $(`ov_${k}`).checked = !!m.overlays[k];
     if (m.events) $("log").textContent = m.events.map((e) => `${new Date(1000 * e.t).toLocaleTimeString()}  ${e.type}  ${e.detail || ""}`).join("\n");

@@ -269,6 +269,7 @@ def test_experimenter_pause_stops_the_arm_and_resume_continues(browser, console_
     console.goto(srv.console_url)
     wait_for(lambda: "trial" in console.locator("#scr").inner_text(), what="console shows the trial")
     time.sleep(0.5)
+    save_shot(console, "console.png")
     console.locator("#pause").click()
     wait_for(lambda: srv.session.state == State.PAUSED, what="paused", detail=lambda: list(srv._events)[-6:])
     wait_for(lambda: "experimenter" in (page.locator("#banner").inner_text() or ""),

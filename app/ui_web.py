@@ -91,7 +91,7 @@ class WebEndpoint:
     async def _main(self) -> None:
         self._stop = self._loop.create_future()
         async with serve(self._handler, self.host, self.port, process_request=self._http,
-                         max_size=MAX_IN_BYTES, compression=None) as server:
+                         max_size=MAX_IN_BYTES, compression=None, close_timeout=1) as server:
             self.port = server.sockets[0].getsockname()[1]
             self._ready.set()
             await self._stop

@@ -63,8 +63,9 @@ def console_browser(playwright):
 
 
 @pytest.fixture(autouse=True)
-def close_pages(browser, console_browser):
-    """Pages left open keep their viewers rendering and slow the next test down."""
+def close_pages(browser, console_browser, live):
+    """Pages left open keep their viewers rendering and slow the next test down;
+    closed before the servers stop (this fixture depends on `live`, so it ends first)."""
     yield
     for b in (browser, console_browser):
         for ctx in b.contexts:

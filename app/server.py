@@ -61,8 +61,9 @@ def make_assistant(spec, task):
     conf = a.get("confidence", "none")
     if conf == "none":
         return None
-    if conf == "oracle":
-        a["confidence"] = "fixed" if "fixed_confidence" in a else "c1"
+    if conf == "oracle":     # the true path, blended like `simulate-trial --assist oracle`
+        a["confidence"] = "fixed"
+        a.setdefault("fixed_confidence", 0.6)
         return OracleAssistant(lambda s: task.closest(s)[:2], AssistConfig.from_dict(a), task.dim)
     return ConstraintAssistant(AssistConfig.from_dict(a), dim=task.dim)
 

@@ -179,3 +179,23 @@ def test_a_stalled_tab_does_not_build_a_backlog(server):
         assert srv.stats["ticks"] > 60      # and the loop did not wait for it
     finally:
         ws.close()
+
+
+def test_each_condition_gets_the_assistant_it_names():
+    from assist import ConstraintAssistant, OracleAssistant
+    from app.server import make_assistant
+    from study.schedule import TrialSpec
+    from study.tasks import get_task
+
+    def spec(assistance):
+        return TrialSpec(trial_index=0, block="main", condition="x", factors={}, task="arc", repetition=1,
+                         position=1, assistance=assistance, degradation={}, time_limit_s=10,
+                         questionnaire=[], break_after=False)
+    task = get_task("arc")
+    assert make_assistant(spec({"confidence": "none", "window": 50}), task) is None
+    a = make_assistant(spec({"confidence": "c1", "window": 120}), task)
+    assert isinstance(a, ConstraintAssistant) and a.cfg.window == 120 and a.cfg.confidence == "c1"
+    o = make_assistant(spec({"confidence": "oracle"}), task)
+    assert isinstance(o, OracleAssistant) and o.cfg.fixed_confidence == 0.6
+    with pytest.raises(ValueError, match="wndow"):
+        make_assistant(spec({"confidence": "c1", "wndow": 3}), task)

@@ -229,6 +229,35 @@ def compare_point_mass(configs: dict, tasks=("line", "arc", "semicircle"), peopl
     return rows
 
 
+def projection_quality(assistance: dict, tasks=("line", "arc", "semicircle"), people: int = 12, seed: int = 0,
+                       control_hz: float = CONTROL_HZ) -> dict:
+    """Open loop: how close to the true path is the inferred projection of the operator's point?
+
+    The unassisted trajectory is fed to the assistant, whose output is not applied; per
+    task, mean distance to the path of Gamma(P s_user) over mean distance of s_user, over
+    the ticks where the window is full. Below 1 the projection is nearer the path than the
+    operator; at or above 1 no blend toward it can reduce the deviation by much.
+    """
+    persons = [SimulatedParticipant(i, seed).params for i in range(people)]
+    dt, out = 1.0 / control_hz, {}
+    for name in tasks:
+        task = get_task(name)
+        raw, proj = [], []
+        for i, p in enumerate(persons):
+            a = make_assistant(assistance, task)
+            op = SimulatedOperator(task, dataclasses.replace(p, v_max=0.08), seed=1000 + i)
+            s, t = task.start.copy(), 0.0
+            while t < task.time_limit_s and not task.done(s):
+                su = s + 0.08 * op.act(t, s) * dt
+                r = a.step(s, su)
+                if r.diagnostics.get("n_components", 0) > 0:
+                    raw.append(task.deviation(su))
+                    proj.append(task.deviation(np.asarray(r.projection)))
+                s, t = su, t + dt
+        out[name] = float(np.mean(proj) / np.mean(raw)) if raw else float("nan")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     import argparse
     import json
@@ -240,11 +269,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--hz", type=float, default=CONTROL_HZ)
     p.add_argument("--json", help="write the rows as JSON")
+    p.add_argument("--open-loop", action="store_true",
+                   help="projection quality on unassisted trajectories instead (see projection_quality)")
     a = p.parse_args(argv)
     unknown = sorted(set(a.only or []) - set(COMPARISON))
     if unknown:
         p.error(f"--only: unknown label(s) {unknown}")
     configs = {k: v for k, v in COMPARISON.items() if not a.only or k in a.only}
+    if a.open_loop:
+        configs = {k: v for k, v in configs.items() if v.get("confidence") != "oracle"}
+        res = {k: projection_quality(v, people=a.people, seed=a.seed, control_hz=a.hz) for k, v in configs.items()}
+        print(f"{'variant':30s} " + " ".join(f"{t:>11s}" for t in next(iter(res.values()))) +
+              "   (|Gamma(P s_user) - path| / |s_user - path|)")
+        for k, r in res.items():
+            print(f"{k:30s} " + " ".join(f"{v:11.3f}" for v in r.values()))
+        if a.json:
+            with open(a.json, "w") as f:
+                json.dump(res, f, indent=2)
+        return 0
     rows = compare_point_mass(configs, people=a.people, seed=a.seed, control_hz=a.hz)
     tasks = [k for k in rows[0] if k not in ("label", "assistance")]
     print(f"{'variant':30s} " + " ".join(f"{t:>18s}" for t in tasks) + "   (deviation / none, mean c)")

@@ -218,14 +218,18 @@ def run(args: argparse.Namespace) -> int:
                         results.append(f.result())
                     except Exception as exc:  # noqa: BLE001 - reported, the others go on
                         errors.append(f"{participant_id(futs[f])}: {exc!r}")
-                    bar.drain()
             except KeyboardInterrupt:
                 pool.shutdown(cancel_futures=True)
                 print(f"\nsimulate: interrupted; continue with --resume {out}", file=sys.stderr)
                 return 130
     wall = time.perf_counter() - t0
-    settings.update(wall_s=wall, jobs=jobs, finished_at=time.time(),
-                    participants_run=sorted(results, key=lambda r: r["index"]), errors=errors)
+    # a resumed run keeps what earlier runs recorded about the participants it did not re-run
+    people = {r["index"]: r for r in settings.get("participants_run", [])}
+    people.update({r["index"]: r for r in results})
+    runs = settings.get("runs", []) + [{"wall_s": wall, "jobs": jobs, "participants": len(results),
+                                        "finished_at": time.time(), "errors": errors}]
+    settings.update(wall_s=wall, jobs=jobs, finished_at=time.time(), runs=runs,
+                    participants_run=[people[i] for i in sorted(people)], errors=errors)
     (out / SETTINGS).write_text(json.dumps(settings, indent=2), encoding="utf-8")
     _report(results, wall, jobs)
     for e in errors:
@@ -252,11 +256,14 @@ class _Bar:
         self.bar, self.queue = bar, queue
 
     def drain(self) -> None:
-        if self.queue is None:
-            return
+        """Count the finished trials reported so far (called from one thread only)."""
+        import queue as q
         n = 0
-        while not self.queue.empty():
-            self.queue.get_nowait()
+        while True:
+            try:
+                self.queue.get_nowait()
+            except q.Empty:
+                break
             n += 1
         if n and self.bar is not None:
             self.bar.update(n)
@@ -290,7 +297,7 @@ class _progress:
     def __exit__(self, *exc):
         self._stop.set()
         self._t.join()
-        self.bar.drain()
+        self.bar.drain()          # the pump has stopped: this thread is the only reader
         if self.tq is not None:
             self.tq.close()
         self.manager.shutdown()

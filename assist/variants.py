@@ -19,13 +19,19 @@ VARIANTS: dict[str, dict] = {
     "auto_d": dict(max_confidence=1.0, normal_only=False, spacing_m=0.0, components="auto"),
     # all of the above together
     "remedies": dict(max_confidence=0.5, normal_only=True, spacing_m=0.004, components="auto"),
+    # the least harmful in closed loop (docs/piloting.md): a small cap, normal-only, automatic D;
+    # use with a short window (window = 40 at 60 Hz, about 0.7 s). It does not lower deviation
+    # against no assistance either: no inferred variant did with the simulated operator.
+    "gentle": dict(max_confidence=0.2, normal_only=True, spacing_m=0.0, components="auto"),
 }
 
 DESCRIPTIONS: dict[str, str] = {
     "paper": "eq. 13-21 literally (c in [0, 1], full correction, window by tick, D = 3)",
     "capped": "confidence capped at 0.5",
     "normal": "only the correction normal to the recent motion direction is applied",
-    "spaced": "a state enters the window only after moving 4 mm from the last entry",
+    "spaced": "a state enters the window only after moving 4 mm from the last entry "
+              "(window x spacing must be shorter than the path: 150 x 4 mm never fills on 0.4 m)",
     "auto_d": "number of components D chosen automatically every tick",
     "remedies": "cap 0.5 + normal-only + 4 mm spacing + automatic D",
+    "gentle": "cap 0.2 + normal-only + automatic D (least harmful in closed loop; use window = 40)",
 }

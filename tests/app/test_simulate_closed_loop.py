@@ -43,3 +43,22 @@ def test_paper_method_taken_literally_increases_deviation():
     paper = mean_deviation("line", inferred(variant="paper", window=150, components=3, gamma1=2.0,
                                             confidence="c1"))
     assert paper > 2.0 * none
+
+
+def test_gentle_variant_assists_without_changing_deviation_much():
+    # the variant protocols/study1_single_constraint.toml uses: felt (c ~ 0.2), but no better than none
+    task = get_task("line")
+    none = mean_deviation("line", lambda t: None)
+    gentle = mean_deviation("line", inferred(variant="gentle", window=40, gamma1=2.0))
+    assert 0.9 * none < gentle < 1.1 * none
+    r = point_mass_trial(task, inferred(variant="gentle", window=40, gamma1=2.0)(task), PEOPLE[0], seed=7,
+                         time_limit_s=12.0)
+    assert r["mean_confidence"] > 0.1
+
+
+def test_inferred_projection_is_no_nearer_the_path_than_the_operator():
+    # the root cause (docs/piloting.md): open loop, Gamma(P s_user) is not closer to the true
+    # path than s_user itself, so blending toward it cannot remove much deviation
+    from app.pilot import projection_quality
+    ratio = projection_quality(dict(variant="paper", window=150, components=3), tasks=("line",), people=3)
+    assert ratio["line"] > 0.95

@@ -555,8 +555,9 @@ class SessionServer:
         elif fl.kind == "trial" and not sample.focused and not sample.stale:
             banner = "This window is not focused: click it to drive the robot."
         received = [round(v, 3) for v in sample.raw[:2]] if not sample.stale else [0, 0]
-        part = participant_state(screen, fl.progress(), "", time=t, banner=banner,
-                                 confidence=conf, received=received)
+        dev = num(rec.get("deviation_m")) if rec and "deviation" in self.overlays_on else None
+        part = participant_state(screen, fl.progress(), "", time=t, banner=banner, confidence=conf,
+                                 received=received, deviation_mm=None if dev is None else round(1000 * dev))
         return part, (self._console_state(screen, sample, rec, t) if console else None)
 
     def _console_state(self, screen, sample, rec, t) -> dict:

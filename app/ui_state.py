@@ -28,8 +28,8 @@ def num(x, default=None):
 
 
 def participant_state(screen, progress: str, role: str, *, time=None, banner=None,
-                      confidence=None, received=None) -> dict:
+                      confidence=None, received=None, deviation_mm=None) -> dict:
     return {"type": "state", "screen": screen.kind, "screen_id": screen.id, "title": screen.title,
             "text": screen.text, "hint": screen.hint, "button": screen.button, "progress": progress,
             "role": role, "time": time, "banner": banner, "confidence": confidence,
-            "received": received, **screen.extra}
+            "received": received, "deviation_mm": deviation_mm, **screen.extra}

@@ -127,7 +127,8 @@
   // ---- flow navigation with the pad ----------------------------------------
   function uiFromInput(inp) {
     if (role !== "controller") return;
-    const x = inp.axes[0], now = performance.now();
+    // the pad's stick navigates here; keys navigate on their own keydown (with key repeat)
+    const x = inp.source === "gamepad" ? inp.axes[0] : 0, now = performance.now();
     if (Math.abs(x) < 0.3) navArmed = true;   // a stick still held from the trial does not choose
     if (navArmed && Math.abs(x) > 0.6 && (Math.abs(lastNavX) <= 0.6 || now > navRepeatAt)) {
       navKey(Math.sign(x)); navRepeatAt = now + 450;
@@ -185,7 +186,7 @@
     setClass("tlx", "hidden", msg.screen !== "tlx");
     if (msg.screen === "rating" && changed) buildLikert();
     if (msg.screen === "tlx" && changed) drawTlx();
-    setText("progress", msg.progress);
+    setText("progress", msg.progress + (msg.deviation_mm != null ? `   off the path: ${msg.deviation_mm} mm` : ""));
     const t = msg.time;
     setStyle("timefill", "width", t && t.limit ? `${Math.min(100, 100 * t.elapsed / t.limit).toFixed(1)}%` : "0");
     setText("role", role);

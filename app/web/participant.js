@@ -56,7 +56,8 @@
     if (KEYMAP[e.code]) { keys.add(e.code); e.preventDefault(); navKey(KEYMAP[e.code][0]); }
     if (e.code === "Enter" || e.code === "Space" || e.code === "NumpadEnter") {
       if (!e.repeat) { keyA = true; keyAEdge = true; } e.preventDefault(); }
-    if (/^Digit[1-7]$/.test(e.code) && state.screen === "rating") choose(+e.code.slice(5));
+    if (/^Digit[1-9]$/.test(e.code) && state.screen === "rating"
+        && +e.code.slice(5) <= ((state.likert && state.likert.points) || 7)) choose(+e.code.slice(5));
   }
   function onKeyUp(e) {
     keys.delete(e.code);
@@ -139,7 +140,8 @@
   }
   function navKey(dx) {
     if (role !== "controller" || !dx) return;
-    if (state.screen === "rating") choose(likertSel === null ? 4 : Math.max(1, Math.min(7, likertSel + dx)));
+    if (state.screen === "rating") { const n = (state.likert && state.likert.points) || 7;
+      choose(likertSel === null ? Math.ceil(n / 2) : Math.max(1, Math.min(n, likertSel + dx))); }
     else if (state.screen === "tlx") { const k = state.tlx.scales[tlxIndex].key;
       tlxValues[k] = Math.max(0, Math.min(100, (tlxValues[k] ?? 50) + 5 * dx)); drawTlx(); }
   }
@@ -202,7 +204,7 @@
     const box = $("likert");
     box.innerHTML = "";
     const row = document.createElement("div"); row.className = "row";
-    for (let v = 1; v <= 7; v++) {
+    for (let v = 1; v <= (L.points || 7); v++) {
       const b = document.createElement("button");
       b.type = "button"; b.className = "choice"; b.textContent = v; b.dataset.value = v;
       b.addEventListener("click", () => { if (role !== "controller") return; choose(v); act("rate", { value: v }); });

@@ -349,7 +349,12 @@ def test_disconnect_pauses_the_trial_and_reconnecting_resumes_it(browser, live):
     page = open_participant(browser, srv, gamepad=True)
     start_main_trial(page, srv)
     page.evaluate("window.__setPad([1, 0], false)")
-    time.sleep(0.6)
+    wait_for(lambda: abs(srv.channel.latest().u).max() > 0.9, what="full stick")
+    page.evaluate("window.__unplugPad()")               # the pad is unplugged: zeros, no pause
+    wait_for(lambda: srv.channel.latest().raw[:2] == (0.0, 0.0) and not srv.channel.latest().stale,
+             what="zero input after unplugging")
+    assert srv.session.state == State.RUNNING
+    assert page.locator("#source").inner_text() == "no input"
     page.close()                                        # the participant's tab goes away
     wait_for(lambda: srv.session.state == State.PAUSED, what="fault pause")
     assert srv.pause_reason in ("disconnected", "input_stale")

@@ -30,8 +30,13 @@
   function cmd(name, extra) { if (ws && ws.readyState === 1)
     ws.send(JSON.stringify(Object.assign({ type: "command", name }, extra || {}))); }
 
+  const CONFIRM = { abort: "Abort this trial? It is recorded as aborted and skipped.",
+                    end: "End the session now? It cannot be continued afterwards." };
   for (const b of document.querySelectorAll("button[data-cmd]"))
-    b.addEventListener("click", () => cmd(b.dataset.cmd));
+    b.addEventListener("click", () => {
+      const c = b.dataset.cmd;
+      if (!CONFIRM[c] || window.confirm(CONFIRM[c])) cmd(c);
+    });
   $("addnote").addEventListener("click", () => { const t = $("note").value.trim();
     if (t) { cmd("note", { text: t }); $("note").value = ""; } });
   for (const k of ["constraint", "ghost", "confidence"])

@@ -281,6 +281,7 @@ def test_experimenter_pause_stops_the_arm_and_resume_continues(browser, console_
     time.sleep(0.8)
     console.locator("#note").fill("participant sneezed")
     console.locator("#addnote").click()
+    console.once("dialog", lambda d: d.accept())       # abort asks for confirmation
     console.locator("#abort").click()
     wait_for(lambda: srv.flow.kind == "thanks", what="trial aborted -> session done")
 

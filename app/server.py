@@ -12,10 +12,10 @@ Threads (none waits on another's I/O):
            everything else into the control thread's queue.
   viser    viser's own server thread.
 
-Faults: if the controlling page disconnects, loses focus, or its input goes
-stale (> 250 ms) during a trial, the session pauses (arm holds, event logged)
-and resumes by itself once fresh input is back. Nothing a browser sends
-reaches the loop unvalidated.
+Faults: if the controlling page disconnects or its input goes stale (> 250 ms)
+during a trial, the session pauses (arm holds, event logged) and resumes by
+itself once fresh input is back; an unfocused page sends zeros (logged, no
+pause). Nothing a browser sends reaches the loop unvalidated.
 """
 from __future__ import annotations
 
@@ -26,7 +26,6 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import viser
@@ -333,6 +332,7 @@ class SessionServer:
         self._proj_hist.clear()
 
     def _start_trial(self, spec) -> None:
+        """Flow callback when the countdown ends; the runner was made by `_prepare`."""
         self._trial_t, self._devs = 0.0, []
 
     def _trial_tick(self, period: float) -> None:

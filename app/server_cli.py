@@ -9,14 +9,15 @@ from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--protocol", required=True, help="protocol TOML, e.g. protocols/demo.toml")
-    p.add_argument("--participant", required=True, help="participant ID, e.g. P07 (letters, digits, _ -)")
+    p.add_argument("--protocol", help="protocol TOML, e.g. protocols/demo.toml")
+    p.add_argument("--participant", help="participant ID, e.g. P07 (letters, digits, _ -)")
     p.add_argument("--session", default="s01", help="session ID (default s01)")
     p.add_argument("--participant-index", type=int, default=None,
                    help="row of the counterbalancing scheme (default: the next one in this study)")
     p.add_argument("--data", default="data", help="where sessions are written (default ./data)")
-    p.add_argument("--resume", action="store_true",
-                   help="continue this participant's interrupted session (the trial in progress is redone)")
+    p.add_argument("--resume", nargs="?", const=True, default=None, metavar="SESSION_DIR",
+                   help="continue an interrupted session (the trial in progress is redone): either "
+                        "data/<study>/<participant>/<session>, or bare with --protocol and --participant")
     p.add_argument("--host", default="127.0.0.1", help="interface to serve on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="participant/console page port (default 8080)")
     p.add_argument("--viewer-port", type=int, default=None, help="viser's port (default PORT+1)")
@@ -33,6 +34,18 @@ def open_session(args):
     from study.protocol import ProtocolError, load_protocol  # noqa: PLC0415
     from study.session import Session, SessionError  # noqa: PLC0415
     from study.storage import SessionExists, StorageError  # noqa: PLC0415
+    if isinstance(args.resume, str):
+        # The session folder holds its own protocol copy, so nothing else is needed.
+        session_dir = Path(args.resume)
+        if not (session_dir / "session.json").exists():
+            raise SystemExit(f"serve --resume: no session at {session_dir} (session.json missing)")
+        try:
+            return Session.resume(session_dir, protocol_path=args.protocol)
+        except (SessionError, StorageError, ValueError) as exc:
+            raise SystemExit(f"serve: {exc}")
+    if not args.protocol or not args.participant:
+        raise SystemExit("serve: --protocol and --participant are required "
+                         "(or --resume data/<study>/<participant>/<session>)")
     try:
         protocol = load_protocol(args.protocol)
     except FileNotFoundError:

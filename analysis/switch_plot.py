@@ -30,7 +30,7 @@ def switch_time(ticks, task_name: str) -> float:
 
 
 def switch_traces(study_dir, participant: str | None = None, factor: str = "confidence",
-                  tasks=SWITCH_TASKS, repetition: int = 1) -> dict:
+                  tasks=SWITCH_TASKS, repetition: int = 1, levels=("c1", "c3")) -> dict:
     """{task: {level: (t - t_switch, c, deviation_m)}} for one participant (default: the first)."""
     data = read_study(study_dir)
     t = data.trials
@@ -46,6 +46,8 @@ def switch_traces(study_dir, participant: str | None = None, factor: str = "conf
     out: dict = {}
     for task in tasks:
         rows = mine[(mine["task"] == task) & (mine["repetition"] == repetition)]
+        if levels:
+            rows = rows[rows[factor].isin(levels)]
         for row in rows.itertuples():
             ticks = data.ticks(row.participant, row.session, row.trial_index)
             ts = switch_time(ticks, task)
@@ -54,6 +56,29 @@ def switch_traces(study_dir, participant: str | None = None, factor: str = "conf
     if not out:
         raise ValueError(f"{study_dir}: participant {participant!r} has none of the tasks {list(tasks)}")
     return {"participant": participant, "traces": out}
+
+
+def switch_summary(study_dir, factor: str = "confidence", tasks=SWITCH_TASKS, levels=("c1", "c3"),
+                   before_s: float = 2.0, after_s: float = 2.0) -> list[dict]:
+    """Mean c in the before_s before and the after_s after the switch, per task and level,
+    over all participants and repetitions (main trials that reached the switch)."""
+    data = read_study(study_dir)
+    t = data.trials
+    t = t[(t["status"] != "aborted") & (t["block"] == "main") & t["task"].isin(tasks)]
+    if levels:
+        t = t[t[factor].isin(levels)]
+    acc: dict = {}
+    for row in t.itertuples():
+        ticks = data.ticks(row.participant, row.session, row.trial_index)
+        rel = ticks["t_s"].to_numpy() - switch_time(ticks, row.task)
+        c = ticks["c"].to_numpy()
+        pre, post = c[(rel >= -before_s) & (rel < 0)], c[(rel >= 0) & (rel < after_s)]
+        if len(pre) and len(post):
+            a = acc.setdefault((row.task, getattr(row, factor)), [[], []])
+            a[0].append(pre.mean())
+            a[1].append(post.mean())
+    return [{"task": k[0], factor: k[1], "trials": len(v[0]), "c_before": float(np.mean(v[0])),
+             "c_after": float(np.mean(v[1]))} for k, v in sorted(acc.items())]
 
 
 def plot(result: dict, path: Path, window_s: tuple[float, float] = (-6.0, 8.0)) -> Path:
@@ -89,14 +114,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--participant", help="participant ID (default: the first)")
     p.add_argument("--factor", default="confidence", help="factor whose levels are compared (default confidence)")
     p.add_argument("--repetition", type=int, default=1, help="which repetition (default 1)")
+    p.add_argument("--levels", default="c1,c3", help="levels to draw, comma-separated ('' for all; default c1,c3)")
     p.add_argument("--out", type=Path, default=Path("switch.png"), help="PNG to write (default switch.png)")
     a = p.parse_args(argv)
     try:
-        res = switch_traces(a.study, a.participant, a.factor, repetition=a.repetition)
+        levels = tuple(x for x in a.levels.split(",") if x)
+        res = switch_traces(a.study, a.participant, a.factor, repetition=a.repetition, levels=levels)
     except (ValueError, OSError) as exc:
         print(f"switch_plot: {exc}", file=sys.stderr)
         return 2
     print(f"wrote {plot(res, a.out)}")
+    print(f"mean c over all participants, 2 s before / after the switch:")
+    for r in switch_summary(a.study, a.factor, levels=levels):
+        print(f"  {r['task']:14s} {r[a.factor]:8s} {r['c_before']:.2f} -> {r['c_after']:.2f}  ({r['trials']} trials)")
     return 0
 
 

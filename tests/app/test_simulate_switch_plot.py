@@ -3,7 +3,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis.switch_plot import main, switch_time, switch_traces
+from analysis.switch_plot import main, switch_summary, switch_time, switch_traces
 from study.tasks import get_task
 
 PROTOCOL = """
@@ -63,5 +63,10 @@ def test_traces_of_a_simulated_session(tmp_path):
     out = tmp_path / "switch.png"
     assert main([str(tmp_path / "data"), "--out", str(out)]) == 0      # plots the tasks present
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    summary = switch_summary(tmp_path / "data", tasks=("line_to_line",))
+    assert [(r["confidence"], r["trials"]) for r in summary] == [("c1", 1), ("c3", 1)]
+    t_rel, c, _ = levels["c3"]
+    after = c[(t_rel >= 0) & (t_rel < 2)]
+    assert summary[1]["c_after"] == pytest.approx(after.mean())
     with pytest.raises(ValueError, match="no main trials of participant 'P09'"):
         switch_traces(tmp_path / "data", participant="P09")

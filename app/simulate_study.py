@@ -85,8 +85,18 @@ def participant_id(index: int) -> str:
     return f"P{index + 1:02d}"
 
 
+class Stopped(Exception):
+    """Raised in a worker when the user stopped the run (Ctrl-C): the session stays resumable."""
+
+
+def _ignore_sigint() -> None:
+    # Ctrl-C reaches every process of the group; only the main process acts on it
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _run_participant(protocol_path: str, out: str, index: int, seed: int, complacent: bool,
-                     resume: str | None, queue) -> dict:
+                     resume: str | None, queue, stop=None) -> dict:
     """Worker: one whole session. Returns its path, profile and wall time."""
     from app.pilot import SimulatedParticipant
     from study.runner import run_session
@@ -95,6 +105,8 @@ def _run_participant(protocol_path: str, out: str, index: int, seed: int, compla
     person = SimulatedParticipant(index, seed, complacent=complacent)
 
     def trial_fn(spec, tick_sink):
+        if stop is not None and stop.is_set():
+            raise Stopped("stopped by the user; continue with --resume")
         summary = person.trial_fn(spec, tick_sink)
         if queue is not None:
             queue.put(1)
@@ -208,20 +220,31 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     jobs = min(args.jobs, max(1, len(todo)))
     print(f"simulate: {protocol.name}, {n} participants ({len(todo)} to run), {jobs} processes -> {study_dir}")
-    with _progress(total, done, args.no_progress) as (bar, queue):
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futs = {pool.submit(_run_participant, str(protocol_file), str(out), i, seed, complacent, r, queue): i
-                    for i, r in todo}
-            try:
-                for f in as_completed(futs):
-                    try:
-                        results.append(f.result())
-                    except Exception as exc:  # noqa: BLE001 - reported, the others go on
-                        errors.append(f"{participant_id(futs[f])}: {exc!r}")
-            except KeyboardInterrupt:
-                pool.shutdown(cancel_futures=True)
-                print(f"\nsimulate: interrupted; continue with --resume {out}", file=sys.stderr)
-                return 130
+    interrupted = False
+    with _progress(total, done, args.no_progress) as (bar, queue, stop):
+        with ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_sigint) as pool:
+            futs = {pool.submit(_run_participant, str(protocol_file), str(out), i, seed, complacent, r, queue,
+                                stop): i for i, r in todo}
+            pending = set(futs)
+            while pending:
+                try:
+                    for f in as_completed(pending):
+                        pending.discard(f)
+                        try:
+                            results.append(f.result())
+                        except Stopped:
+                            pass
+                        except Exception as exc:  # noqa: BLE001 - reported, the others go on
+                            errors.append(f"{participant_id(futs[f])}: {exc!r}")
+                except KeyboardInterrupt:
+                    # let each running participant finish its trial, start no more
+                    if not interrupted:
+                        print("\nsimulate: stopping after the trials in progress ...", file=sys.stderr)
+                    interrupted = True
+                    stop.set()
+                    for f in list(pending):
+                        if f.cancel():
+                            pending.discard(f)
     wall = time.perf_counter() - t0
     # a resumed run keeps what earlier runs recorded about the participants it did not re-run
     people = {r["index"]: r for r in settings.get("participants_run", [])}
@@ -234,6 +257,9 @@ def run(args: argparse.Namespace) -> int:
     _report(results, wall, jobs)
     for e in errors:
         print(f"simulate: error: {e}", file=sys.stderr)
+    if interrupted:
+        print(f"simulate: interrupted; continue with: constraint-study simulate --resume {out}", file=sys.stderr)
+        return 130
     print(f"next: constraint-study analyze {out}")
     return 1 if errors else 0
 
@@ -276,19 +302,21 @@ class _progress:
         self.total, self.done, self.off = total, done, off
 
     def __enter__(self):
-        import multiprocessing as mp
         import threading
+        from multiprocessing.managers import SyncManager
 
         from tqdm import tqdm
-        self.manager = mp.Manager()
+        self.manager = SyncManager()
+        self.manager.start(_ignore_sigint)
         self.queue = self.manager.Queue()
+        self.stop = self.manager.Event()
         self.tq = None if self.off else tqdm(total=self.total, initial=self.done, unit="trial",
                                              file=sys.stderr, dynamic_ncols=True)
         self.bar = _Bar(self.tq, self.queue)
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._pump, daemon=True)
         self._t.start()
-        return self.bar, self.queue
+        return self.bar, self.queue, self.stop
 
     def _pump(self) -> None:
         while not self._stop.wait(0.2):

@@ -164,3 +164,32 @@ def test_apply_sets_edits_replaces_and_adds():
     assert d["study"]["name"] == "a"
     with pytest.raises(ValueError, match="SECTION.KEY=VALUE"):
         apply_sets(text, ["window=3"])
+
+
+def test_ctrl_c_stops_cleanly_and_the_run_resumes(tiny_study, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proto, _ = tiny_study
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "app", "simulate", "--protocol", str(proto), "--participants", "4",
+           "--out", str(out), "--no-progress", "--set", "timing.time_limit_s=20", "--set", "design.repetitions=3"]
+    p = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.time() + 120
+    while not list(out.rglob("trial_001.csv")) and time.time() < deadline:
+        time.sleep(0.1)
+    os.killpg(p.pid, signal.SIGINT)                  # what Ctrl-C in a terminal does
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert f"--resume {out}" in err
+    states = [json.loads(f.read_text())["status"] for f in out.rglob("session.json")]
+    assert "in_progress" in states
+    assert main(["simulate", "--resume", str(out), "--no-progress"]) == 0
+    data = read_study(out)
+    assert len(data.sessions) == 4 and all(m["status"] == "completed" for m in data.sessions)
+    done = data.trials[data.trials["status"] != "aborted"]
+    assert len(done) == 4 * (1 + 2 * 3)                  # every trial of every participant, once

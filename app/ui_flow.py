@@ -140,8 +140,7 @@ class Flow:
         return Screen("thanks", sid, "Thank you!", t.done, "You can close this window.", None)
 
     def break_left(self) -> float:
-        s = self.session
-        return max(0.0, s.protocol.model.breaks.min_s - (s.clock() - s._break_since))
+        return self.session.break_left_s()
 
     # ---- participant actions ----------------------------------------------------
     def action(self, name: str, screen_id: int, payload: dict | None = None) -> None:

@@ -279,6 +279,10 @@ class SessionServer:
 
     # ---- control thread ---------------------------------------------------------------
     def _control_loop(self) -> None:
+        # Small eigh/SVD calls: multithreaded BLAS only adds contention with the render
+        # and web threads (40x slower under load, docs/method.md). Limits are process-wide.
+        from threadpoolctl import threadpool_limits  # noqa: PLC0415
+        threadpool_limits(1)
         period = 1.0 / self.rate_hz
         next_t = time.perf_counter()
         while not self._stop.is_set():

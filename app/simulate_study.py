@@ -93,6 +93,9 @@ def _ignore_sigint() -> None:
     # Ctrl-C reaches every process of the group; only the main process acts on it
     import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # one BLAS thread per worker: the workers already use the cores
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(1)
 
 
 def _run_participant(protocol_path: str, out: str, index: int, seed: int, complacent: bool,

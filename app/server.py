@@ -112,6 +112,8 @@ class SessionServer:
         self._focused = True
         self._states = self._sent_states = None
         self._events: deque = deque(maxlen=40)
+        self._rows: list | None = None          # trials.csv rows for the console, None = re-read
+        self._n_pub = 0
         self.stats = {"ticks": 0, "dropped_ticks": 0, "tick_ms": deque(maxlen=100000),
                       "frames": 0, "pose_push_ms": deque(maxlen=100000), "render_late": 0}
         self.latency_ms: deque = deque(maxlen=100000)   # input arrival -> poses pushed
@@ -460,6 +462,7 @@ class SessionServer:
         detail = ", ".join(f"{k}={v}" for k, v in ev.items()
                            if k not in ("t", "type", "from", "to", "attempt") and v not in (None, "", {}, []))
         self._events.append({"t": ev.get("t", time.time()), "type": ev.get("type"), "detail": detail[:200]})
+        self._rows = None        # trials.csv only changes with an event: re-read it then
 
     # ---- what the render thread draws ----------------------------------------------
     def _publish(self) -> None:
@@ -478,10 +481,12 @@ class SessionServer:
                 self._proj_hist.append(proj)
         else:
             cursor = self.robot.ee_world() if hasattr(self.robot, "ee_world") else None
+        # The histories are copied only for an overlay that draws them (60 copies a second otherwise)
+        on = self.overlays_on
         self._frame = Frame(poses, cursor, ghost, proj,
-                            np.array(self._trail) if len(self._trail) > 1 else None,
-                            np.array(self._proj_hist) if self._proj_hist else None)
-        self._n_pub = getattr(self, "_n_pub", 0) + 1
+                            np.array(self._trail) if "trail" in on and len(self._trail) > 1 else None,
+                            np.array(self._proj_hist) if "inferred_constraint" in on and self._proj_hist else None)
+        self._n_pub += 1
         if self._n_pub % 2 == 0:       # screens: ~30 Hz is plenty
             self._states = self._screen_states(console=self._n_pub % 12 == 0)
 
@@ -567,11 +572,9 @@ class SessionServer:
     def _console_state(self, screen, sample, rec, t) -> dict:
         s, spec = self.session, self.session.current
         c = self.controller
-        rows = []
-        try:
-            rows = s.store.trial_rows()[-30:]
-        except Exception:   # a torn last line while the writer appends: show the rest next time
-            rows = []
+        if self._rows is None:
+            self._rows = s.store.trial_rows()[-30:]
+        rows = self._rows
         return {"type": "console", "study": s.meta["study"], "participant": s.meta["participant"],
                 "session": s.meta["session"], "progress": self.flow.progress(), "screen": screen.kind,
                 "state": s.state.value, "paused": self.pause_reason if s.state == State.PAUSED else None,

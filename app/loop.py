@@ -214,9 +214,10 @@ class TrialRunner:
         rec.update({f"s_user_{i}": float(v) for i, v in enumerate(s_user)})
         rec.update({f"proj_{i}": float(v) for i, v in enumerate(proj)})
         rec.update({f"target_{i}": float(v) for i, v in enumerate(target)})
-        rec.update(c1=c1, c2=c2, c3=c3, c=c, deviation_m=self.task.deviation(s),
+        deviation, progress = self.task.deviation_and_progress(s)
+        rec.update(c1=c1, c2=c2, c3=c3, c=c, deviation_m=deviation,
                    input_age_ms=age, paused=int(bool(paused)))
-        rec.update(progress=self.task.progress(s), ik_error_m=self.robot.last_ik.error_m,
+        rec.update(progress=progress, ik_error_m=self.robot.last_ik.error_m,
                    ik_clamped=int(self.robot.last_ik.clamped), input_ok=int(ok), assist_ok=assist_ok)
         for key in self._diag_keys:
             v = diag.get(key, NAN)

@@ -175,15 +175,19 @@ class Task:
 
     def deviation(self, s) -> float:
         """Normal distance to the path (module docstring has the exact definition)."""
-        p, t, sigma = self.closest(s)
-        e = np.asarray(s, float) - p
-        if sigma <= 1e-12 or sigma >= self.length - 1e-12:
-            e = e - (e @ t) * t
-        return float(np.linalg.norm(e))
+        return self.deviation_and_progress(s)[0]
 
     def progress(self, s) -> float:
         """Fraction of the path's length covered by the closest point, in [0, 1]."""
         return self.closest(s)[2] / self.length
+
+    def deviation_and_progress(self, s) -> tuple[float, float]:
+        """Both from one closest-point search (the control tick logs both every tick)."""
+        p, t, sigma = self.closest(s)
+        e = np.asarray(s, float) - p
+        if sigma <= 1e-12 or sigma >= self.length - 1e-12:
+            e = e - (e @ t) * t
+        return float(np.linalg.norm(e)), sigma / self.length
 
     def done(self, s) -> bool:
         return bool(np.linalg.norm(self._check(s) - self.goal) <= self.goal_tolerance_m)

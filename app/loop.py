@@ -99,6 +99,24 @@ class InputDegradation:
                 f"quantize_levels={self.quantize_levels})")
 
 
+def assistant_from_table(table: dict | None, task, default_confidence: str = "none"):
+    """The assistant an [assistance] table asks for; None when it asks for none.
+
+    confidence "oracle" blends toward the task's true path (a virtual fixture with
+    the constraint known), with c = 0.6 unless the table sets fixed_confidence.
+    """
+    from assist import AssistConfig, ConstraintAssistant, OracleAssistant  # noqa: PLC0415
+    a = dict(table or {})
+    conf = a.get("confidence", default_confidence)
+    if conf == "none":
+        return None
+    if conf == "oracle":
+        a["confidence"] = "fixed"
+        a.setdefault("fixed_confidence", 0.6)
+        return OracleAssistant(lambda s: task.closest(s)[:2], AssistConfig.from_dict(a), task.dim)
+    return ConstraintAssistant(AssistConfig.from_dict(a), dim=task.dim)
+
+
 class TrialRunner:
     def __init__(self, robot, task, assistant=None, v_max: float = 0.08, control_hz: float = 60,
                  degradation: dict | InputDegradation | None = None, time_limit_s: float | None = None):

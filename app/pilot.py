@@ -192,16 +192,10 @@ COMPARISON = {
 
 
 def make_assistant(assistance: dict | None, task):
-    """An assistant from an [assistance] table (None or confidence "none": unassisted)."""
-    from assist import AssistConfig, ConstraintAssistant, OracleAssistant  # noqa: PLC0415
-    a = dict(assistance or {})
-    conf = a.get("confidence", "c1")
-    if not assistance or conf == "none":
-        return None
-    if conf == "oracle":
-        a["confidence"] = "fixed"
-        return OracleAssistant(lambda s: task.closest(s)[:2], AssistConfig.from_dict(a), task.dim)
-    return ConstraintAssistant(AssistConfig.from_dict(a), task.dim)
+    """An assistant from an [assistance] table (None or confidence "none": unassisted;
+    a table without confidence means c1 here, as in COMPARISON)."""
+    from app.loop import assistant_from_table  # noqa: PLC0415
+    return assistant_from_table(assistance, task, default_confidence="c1") if assistance else None
 
 
 def compare_point_mass(configs: dict, tasks=("line", "arc", "semicircle"), people: int = 12, seed: int = 0,

@@ -55,16 +55,8 @@ class Frame:
 
 def make_assistant(spec, task):
     """The assistant a trial's condition asks for (None: unassisted, nothing computed)."""
-    from assist import AssistConfig, ConstraintAssistant, OracleAssistant  # noqa: PLC0415
-    a = dict(spec.assistance or {})
-    conf = a.get("confidence", "none")
-    if conf == "none":
-        return None
-    if conf == "oracle":     # the true path, blended like `simulate-trial --assist oracle`
-        a["confidence"] = "fixed"
-        a.setdefault("fixed_confidence", 0.6)
-        return OracleAssistant(lambda s: task.closest(s)[:2], AssistConfig.from_dict(a), task.dim)
-    return ConstraintAssistant(AssistConfig.from_dict(a), dim=task.dim)
+    from app.loop import assistant_from_table  # noqa: PLC0415
+    return assistant_from_table(spec.assistance, task)
 
 
 def make_runner(robot, spec, control_hz: float):

@@ -19,7 +19,7 @@ import json
 import math
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -145,7 +145,6 @@ class ChannelStats:
     out_of_order: int = 0
     not_controller: int = 0
     last_error: str = ""
-    by_reason: dict = field(default_factory=dict)
 
 
 class InputChannel:
@@ -212,8 +211,6 @@ class InputChannel:
         with self._lock:
             setattr(self.stats, kind, getattr(self.stats, kind) + 1)
             self.stats.last_error = text
-            key = text.split(":")[1].strip()[:40] if ":" in text else text[:40]
-            self.stats.by_reason[key] = self.stats.by_reason.get(key, 0) + 1
 
     def take_a_presses(self) -> int:
         """A-button presses (rising edges) since the last call."""

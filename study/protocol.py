@@ -19,11 +19,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-# study.tasks is built by another engineer; these are its agreed names.
-FALLBACK_TASKS = ("line", "arc", "semicircle", "line_to_line", "line_to_sine",
-                  "practice", "board_wipe", "door_arc")
-SCHEMES = ("williams", "full", "random", "fixed")
-OVERLAYS = ("trail", "projection", "inferred_constraint", "confidence", "deviation", "timer")
+from study.tasks import TASKS, get_task
+
 Overlay = Literal["trail", "projection", "inferred_constraint", "confidence", "deviation", "timer"]
 # trials.csv columns a factor may not be named after ("task" is allowed: see below)
 RESERVED_COLUMNS = ("participant", "session", "trial_index", "block", "condition", "repetition",
@@ -46,18 +43,10 @@ TLX_SCALES = (
 
 
 def known_tasks() -> tuple[str, ...]:
-    try:
-        from study.tasks import TASKS  # noqa: PLC0415 - optional until study.tasks exists
-    except ImportError:
-        return FALLBACK_TASKS
     return tuple(TASKS)
 
 
 def task_time_limit(task: str) -> float:
-    try:
-        from study.tasks import get_task  # noqa: PLC0415
-    except ImportError:
-        return 60.0
     return float(get_task(task).time_limit_s)
 
 
@@ -444,7 +433,6 @@ def _check_and_expand(m: ProtocolModel, errors: list, warnings: list) -> list[Co
         elif level.task is not None:
             task_ok(level.task, f"conditions.{cid}.task")
 
-    n_cond = len(cells)
     within = [f for f in names if f not in d.block_by]
     n_within = math.prod(len(d.factors[f]) for f in within)
     n_blocks = math.prod(len(d.factors[f]) for f in d.block_by) if d.block_by else 1

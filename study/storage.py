@@ -144,9 +144,7 @@ class TickWriter:
             self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)   # never overwrite
         except FileExistsError:
             raise StorageError(f"{path}: already exists; a recorded trial is never rewritten") from None
-        self.columns: list[str] | None = None
-        self.rows = 0
-        self.mismatched = 0      # rows whose keys differed from the header (filled/ignored)
+        self.columns: list[str] | None = None   # from the first row; later rows fill/ignore by name
 
     @staticmethod
     def flatten(record: dict[str, Any]) -> dict[str, Any]:
@@ -165,11 +163,8 @@ class TickWriter:
         if self.columns is None:
             self.columns = list(flat)
             data = _csv_line(self.columns)
-        elif flat.keys() != set(self.columns):
-            self.mismatched += 1
         data += _csv_line([_cell(flat.get(c), bool_int=True) for c in self.columns])
         os.write(self._fd, data)
-        self.rows += 1
 
     def close(self, sync: bool = True) -> None:
         if self._fd >= 0:

@@ -43,11 +43,6 @@ def write_protocol(tmp_path, name="short.toml", *, limit=4.0, countdown=0.3, tlx
 
 
 @pytest.fixture
-def short_protocol(tmp_path):
-    return write_protocol(tmp_path)
-
-
-@pytest.fixture
 def protocol_writer(tmp_path):
     """write_protocol bound to this test's tmp_path: protocol_writer(limit=..., tlx=...)."""
     return lambda **kw: write_protocol(tmp_path, **kw)
